@@ -1,0 +1,3 @@
+//! The MotionGlot model: GPT-2 over an extended vocabulary and the motion VQ-VAEs.
+
+pub mod gpt2;
