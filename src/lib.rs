@@ -1,8 +1,10 @@
 //! MotionGlot inference: the model (GPT-2 + per-embodiment VQ-VAEs), motion conversions and the
-//! serving engine.
+//! generation engine.
 
+pub mod cli;
 pub mod engine;
 pub mod model;
+pub mod motion;
 
 #[cfg(test)]
 pub(crate) mod test_support;

@@ -1,4 +1,6 @@
-//! Generation: sampling and the batched decode step that the CLI and the server share.
+//! Generation: sampling, the batched decode step and request handling shared by the CLI and
+//! the server.
 
+pub mod generate;
 pub mod sampling;
 pub mod stepper;

@@ -6,7 +6,7 @@
 //! tokens of the batch; attention runs per sequence against that sequence's own cache, which is
 //! why sequences of different lengths need no padding.
 
-use candle_core::{DType, Device, IndexOp, Module, Tensor, D};
+use candle_core::{DType, Device, IndexOp, Module, Tensor};
 use candle_nn::{LayerNorm, VarBuilder};
 use serde::{Deserialize, Serialize};
 
@@ -28,6 +28,9 @@ pub struct Config {
     pub tie_word_embeddings: bool,
     #[serde(default = "default_true")]
     pub scale_attn_weights: bool,
+    /// Where plain LM generation stops (HF `generate` stops there too).
+    #[serde(default)]
+    pub eos_token_id: Option<u32>,
 }
 
 fn default_activation() -> String {
@@ -64,6 +67,7 @@ impl Config {
             layer_norm_epsilon: default_layer_norm_epsilon(),
             tie_word_embeddings: true,
             scale_attn_weights: true,
+            eos_token_id: None,
         }
     }
 
@@ -512,6 +516,7 @@ pub fn load_hf_dir(dir: &std::path::Path, device: &Device) -> anyhow::Result<Gpt
 mod tests {
     use super::*;
     use crate::test_support::fixtures_dir;
+    use candle_core::D;
 
     fn tiny() -> Option<(Gpt2, std::collections::HashMap<String, Tensor>)> {
         let dir = fixtures_dir()?.join("hf_gpt2_tiny");

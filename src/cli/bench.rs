@@ -1,0 +1,95 @@
+//! `motionglot bench decode`: decode throughput of a bundle's GPT at several batch sizes.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use clap::{Args, Subcommand};
+use serde_json::json;
+
+use super::{parse_list, print_json};
+use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+use crate::model::gpt2::{Gpt2, KvCache, Outputs, SequenceStep};
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// Tokens per second of batched decoding (prefill excluded).
+    Decode(DecodeArgs),
+}
+
+#[derive(Args)]
+pub struct DecodeArgs {
+    #[arg(long, default_value = DEFAULT_BUNDLE, env = "MOTIONGLOT_BUNDLE")]
+    bundle: PathBuf,
+    /// Batch sizes, comma separated.
+    #[arg(long, default_value = "1,8,32")]
+    batch: String,
+    /// Decode steps timed per batch size.
+    #[arg(long, default_value_t = 64)]
+    new_tokens: usize,
+    #[arg(long, default_value_t = 16)]
+    prompt_len: usize,
+}
+
+pub fn run(command: BenchCommand) -> anyhow::Result<()> {
+    match command {
+        BenchCommand::Decode(args) => decode(args),
+    }
+}
+
+/// One row of figures: full-vocabulary logits (what a text task or HF `generate` computes) and
+/// robot-motion logits only (the 129 rows a motion task needs).
+fn decode(args: DecodeArgs) -> anyhow::Result<()> {
+    let bundle = ModelBundle::load(&args.bundle, &candle_core::Device::Cpu)?;
+    let batches: Vec<usize> = parse_list(&args.batch, "--batch")?;
+    let motion_rows: Vec<u32> = bundle.template.legal_ids(
+        crate::model::template::Task::Goal,
+        crate::model::template::Phase::Rest,
+    );
+    let head = bundle.gpt.head_rows(&motion_rows)?;
+    for &batch in &batches {
+        for (label, restricted) in [("full_vocabulary", false), ("motion_rows", true)] {
+            let seconds = time_decode(&bundle.gpt, batch, args.prompt_len, args.new_tokens, |h| {
+                if restricted {
+                    head.logits(h).map(drop)
+                } else {
+                    bundle.gpt.logits(h).map(drop)
+                }
+            })?;
+            let tokens = (batch * args.new_tokens) as f64;
+            print_json(&json!({
+                "bundle": bundle.config.name,
+                "batch": batch,
+                "head": label,
+                "ms_per_step": seconds * 1e3 / args.new_tokens as f64,
+                "tokens_per_s": tokens / seconds,
+            }))?;
+        }
+    }
+    Ok(())
+}
+
+fn time_decode(
+    model: &Gpt2,
+    batch: usize,
+    prompt_len: usize,
+    steps: usize,
+    head: impl Fn(&candle_core::Tensor) -> Result<(), crate::model::gpt2::GptError>,
+) -> anyhow::Result<f64> {
+    let prompt: Vec<u32> = (0..prompt_len as u32).map(|i| 100 + i).collect();
+    let mut caches: Vec<KvCache> = (0..batch).map(|_| model.new_cache()).collect();
+    let steps_in = |tokens: &[u32], caches: &mut [KvCache]| -> anyhow::Result<()> {
+        let mut batch: Vec<SequenceStep> = caches
+            .iter_mut()
+            .map(|cache| SequenceStep { cache, tokens })
+            .collect();
+        let hidden = model.forward(&mut batch, Outputs::LastPerSequence)?;
+        head(&hidden)?;
+        Ok(())
+    };
+    steps_in(&prompt, &mut caches)?;
+    let start = Instant::now();
+    for i in 0..steps {
+        steps_in(&[(200 + i) as u32], &mut caches)?;
+    }
+    Ok(start.elapsed().as_secs_f64())
+}

@@ -1,0 +1,71 @@
+//! The `motionglot` command line. Commands print JSON on stdout; errors go to stderr with a
+//! non-zero exit status.
+
+mod bench;
+mod bundle;
+mod model_tools;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "motionglot",
+    version,
+    about = "MotionGlot multi-embodiment motion generation"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Create, import or inspect model bundles.
+    #[command(subcommand)]
+    Bundle(bundle::BundleCommand),
+    /// Continue a token sequence with a GPT-2 (an HF directory or a bundle).
+    Lm(model_tools::LmArgs),
+    /// Encode features to codes or decode codes with a T2M-GPT VQ-VAE checkpoint.
+    #[command(subcommand)]
+    Vq(model_tools::VqCommand),
+    /// Motion conversions.
+    #[command(subcommand)]
+    Motion(model_tools::MotionCommand),
+    /// Run one task on a bundle and print the decoded result.
+    Generate(model_tools::GenerateArgs),
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Bundle(cmd) => bundle::run(cmd),
+        Command::Lm(args) => model_tools::lm(args),
+        Command::Vq(cmd) => model_tools::vq(cmd),
+        Command::Motion(cmd) => model_tools::motion(cmd),
+        Command::Generate(args) => model_tools::generate(args),
+        Command::Bench(cmd) => bench::run(cmd),
+    }
+}
+
+/// Prints a value as one line of JSON.
+fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string(value)?);
+    Ok(())
+}
+
+/// Parses `1,2,3` (spaces allowed).
+fn parse_list<T: std::str::FromStr>(text: &str, what: &str) -> anyhow::Result<Vec<T>>
+where
+    T::Err: std::fmt::Display,
+{
+    text.split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<T>()
+                .map_err(|e| anyhow::anyhow!("{what}: {s:?} is not valid ({e})"))
+        })
+        .collect()
+}

@@ -1,0 +1,5 @@
+//! Motion representations and conversions: HumanML3D features and joints, robot velocities,
+//! paths and goal cells.
+
+pub mod human;
+pub mod robot;
