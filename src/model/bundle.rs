@@ -74,6 +74,23 @@ impl Default for MotionConfig {
     }
 }
 
+impl MotionConfig {
+    /// The default limits, shrunk where a small context window cannot hold them: at most half
+    /// of the positions for the prompt and half for the answer.
+    pub fn fitting(n_positions: usize) -> Self {
+        let d = Self::default();
+        let half = n_positions / 2;
+        let answer = half.saturating_sub(2);
+        Self {
+            max_human_tokens: d.max_human_tokens.min(answer),
+            max_robot_tokens: d.max_robot_tokens.min(answer),
+            max_text_tokens: d.max_text_tokens.min(answer),
+            max_prompt_tokens: d.max_prompt_tokens.min(n_positions - half),
+            ..d
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BundleConfig {
     pub format_version: u32,

@@ -54,7 +54,7 @@ pub fn import(sources: &ImportSources) -> anyhow::Result<BundleParts> {
     };
     let mut gpt = read_finite_tensors(&sources.gpt_dir.join("model.safetensors"), &device)?;
     // The causal-mask buffers are constants the forward pass rebuilds.
-    gpt.retain(|name, _| !name.ends_with("attn.bias") && !name.ends_with("attn.masked_bias"));
+    gpt.retain(|name, _| !name.ends_with(".attn.bias") && !name.ends_with(".attn.masked_bias"));
     let (human_vqvae, human_tensors) = import_vqvae(&sources.human)?;
     let (robot_vqvae, robot_tensors) = import_vqvae(&sources.robot)?;
     let config = BundleConfig {
@@ -65,12 +65,12 @@ pub fn import(sources: &ImportSources) -> anyhow::Result<BundleParts> {
             sources.gpt_dir.display()
         ),
         text_vocabulary,
-        gpt: gpt_config,
+        gpt: gpt_config.clone(),
         human_vqvae,
         robot_vqvae,
         vocabulary,
         prefixes: TaskPrefixes::default(),
-        motion: MotionConfig::default(),
+        motion: MotionConfig::fitting(gpt_config.n_positions),
         goal_grid: GoalGrid::default(),
     };
     Ok(BundleParts {

@@ -333,10 +333,11 @@ fn upsample2(x: &Tensor) -> candle_core::Result<Tensor> {
         .reshape((b, c, 2 * t))
 }
 
-/// `x - x` is zero for finite values and NaN otherwise, so one sum detects both NaN and inf
-/// without the risk of a finite overflow.
+/// `0 * x` is zero for finite values and NaN otherwise, so one sum detects NaN and inf
+/// without the risk of a finite sum overflowing.
 fn ensure_finite(x: &Tensor, what: &'static str) -> Result<()> {
-    let probe = (x - x)?
+    let probe = x
+        .affine(0.0, 0.0)?
         .sum_all()?
         .to_dtype(DType::F64)?
         .to_scalar::<f64>()?;
