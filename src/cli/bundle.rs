@@ -13,7 +13,7 @@ pub enum BundleCommand {
     /// Write a new bundle with random weights and the published MotionGlot vocabulary.
     Init(InitArgs),
     /// Assemble a bundle from an HF GPT-2 directory and two T2M-GPT VQ-VAE checkpoints.
-    Import(ImportArgs),
+    Import(Box<ImportArgs>),
     /// Load and validate a bundle, and print what it holds.
     Info {
         #[arg(long, default_value = DEFAULT_BUNDLE, env = "MOTIONGLOT_BUNDLE")]
@@ -83,6 +83,7 @@ pub fn run(command: BundleCommand) -> anyhow::Result<()> {
             };
             pair(&args.human_mean, &args.human_std, "human")?;
             pair(&args.robot_mean, &args.robot_std, "robot")?;
+            let args = *args;
             let sources = ImportSources {
                 name: args.name,
                 gpt_dir: args.gpt,

@@ -139,7 +139,7 @@ fn encode_flat(
 ) -> Result<Vec<u32>, GenerateError> {
     let fpt = tokenizer.vqvae.frames_per_token();
     let frames = flat.len() / width;
-    if flat.len() % width != 0 || frames < fpt {
+    if !flat.len().is_multiple_of(width) || frames < fpt {
         return Err(GenerateError::Invalid(format!(
             "a motion needs at least {fpt} frames of {width} values, got {} values",
             flat.len()

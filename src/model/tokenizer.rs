@@ -10,6 +10,9 @@ use tokenizers::{AddedToken, Tokenizer};
 
 use super::vocabulary::VocabLayout;
 
+/// BPE merges in rank order.
+type Merges = Vec<(String, String)>;
+
 pub const END_OF_TEXT: &str = "<|endoftext|>";
 
 #[derive(Debug, thiserror::Error)]
@@ -76,8 +79,7 @@ fn split_below_rank<'a>(
 
 /// GPT-2's vocabulary (50,257 entries with `<|endoftext|>`) and its 50,000 merges, recovered
 /// from the `r50k_base` ranks that `tiktoken-rs` ships (rank == GPT-2 token id).
-fn gpt2_vocab_and_merges() -> Result<(HashMap<String, u32>, Vec<(String, String)>), TokenizerError>
-{
+fn gpt2_vocab_and_merges() -> Result<(HashMap<String, u32>, Merges), TokenizerError> {
     let bpe = tiktoken_rs::r50k_base().map_err(|e| TokenizerError::BpeData(e.to_string()))?;
     let eot = 50256u32;
     let mut ranks = HashMap::with_capacity(eot as usize);
@@ -118,7 +120,7 @@ fn gpt2_vocab_and_merges() -> Result<(HashMap<String, u32>, Vec<(String, String)
 /// A byte-level BPE tokenizer configured as GPT-2's (no prefix space, no padding).
 pub fn byte_level_tokenizer(
     vocab: HashMap<String, u32>,
-    merges: Vec<(String, String)>,
+    merges: Merges,
 ) -> Result<Tokenizer, TokenizerError> {
     let model = BPE::builder()
         .vocab_and_merges(vocab.into_iter().collect::<ahash::AHashMap<_, _>>(), merges)
