@@ -1,6 +1,7 @@
 //! MotionGlot inference: the model (GPT-2 + per-embodiment VQ-VAEs), motion conversions and the
 //! generation engine.
 
+pub mod api;
 pub mod cli;
 pub mod engine;
 pub mod model;

@@ -4,6 +4,7 @@
 mod bench;
 mod bundle;
 mod model_tools;
+mod serve;
 
 use clap::{Parser, Subcommand};
 
@@ -33,6 +34,10 @@ enum Command {
     Motion(model_tools::MotionCommand),
     /// Run one task on a bundle and print the decoded result.
     Generate(model_tools::GenerateArgs),
+    /// Serve the HTTP API on a bundle.
+    Serve(serve::ServeArgs),
+    /// Print the OpenAPI document (YAML).
+    Openapi,
     /// Benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -45,6 +50,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Vq(cmd) => model_tools::vq(cmd),
         Command::Motion(cmd) => model_tools::motion(cmd),
         Command::Generate(args) => model_tools::generate(args),
+        Command::Serve(args) => serve::run(args),
+        Command::Openapi => {
+            print!(
+                "{}",
+                crate::api::openapi::yaml().map_err(anyhow::Error::msg)?
+            );
+            Ok(())
+        }
         Command::Bench(cmd) => bench::run(cmd),
     }
 }

@@ -62,7 +62,7 @@ pub struct GenerationRequest {
     pub max_new_tokens: Option<usize>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct RobotSample {
     pub gait: Option<Gait>,
     /// Robot motion codes (VQ-VAE codebook indices).
@@ -71,13 +71,18 @@ pub struct RobotSample {
     pub fps: f32,
     pub duration_s: f32,
     /// Per frame (v_forward m/s, v_left m/s, yaw_rate rad/s) in the body frame.
+    #[schema(value_type = Vec<Vec<f32>>)]
     pub velocities: Vec<[f32; 3]>,
     /// Per frame end, (x, y, heading) in the start frame (x forward, y left).
+    #[schema(value_type = Vec<Vec<f32>>)]
     pub path: Vec<[f32; 3]>,
     pub end_pose: Pose2,
+    /// Goal requests only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub goal: Option<GoalOutcome>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct HumanSample {
     /// Human motion codes (VQ-VAE codebook indices).
     pub tokens: Vec<u32>,
@@ -85,13 +90,14 @@ pub struct HumanSample {
     pub fps: f32,
     pub duration_s: f32,
     /// [frames][22][3], metres, Y up.
+    #[schema(value_type = Vec<Vec<Vec<f32>>>)]
     pub joints: Vec<Pose>,
     /// Raw 263-d HumanML3D features per frame.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub features: Option<Vec<Vec<f32>>>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct CaptionSample {
     pub text: String,
     pub finish_reason: FinishReason,
@@ -209,59 +215,196 @@ pub fn prepare(
         .collect())
 }
 
-/// Turns a finished sequence into its sample (VQ-VAE decoding and motion conversion).
-pub fn finish(
-    bundle: &ModelBundle,
-    sequence: &Sequence,
-    include_features: bool,
-) -> Result<Sample, GenerateError> {
-    let finish_reason = sequence.finish.unwrap_or(FinishReason::Length);
+/// What a finished sequence answered, before motion decoding.
+enum Parsed {
+    Text(String),
+    Motion { gait: Option<Gait>, codes: Vec<u32> },
+}
+
+fn parse(bundle: &ModelBundle, sequence: &Sequence) -> Result<Parsed, GenerateError> {
     let answer = bundle
         .template
         .parse(&bundle.text, sequence.task, sequence.answer(), false)?;
-    let fps = bundle.config.motion.fps;
-    match answer {
-        Answer::Text(text) => Ok(Sample::Caption(CaptionSample {
-            text,
-            finish_reason,
-        })),
-        Answer::Motion { gait, codes } => match sequence.task.output() {
-            OutputKind::RobotMotion => {
-                let flat = bundle
-                    .robot
-                    .decode(&codes)?
-                    .flatten_all()?
-                    .to_vec1::<f32>()?;
-                let velocities = robot::velocities_from_flat(&flat)?;
-                let path = robot::integrate(&velocities, fps, Pose2::default())?;
-                Ok(Sample::Robot(RobotSample {
-                    gait: gait.or(sequence.forced_gait),
-                    tokens: codes,
-                    finish_reason,
-                    fps,
-                    duration_s: velocities.len() as f32 / fps,
-                    end_pose: path.last().copied().unwrap_or_default(),
-                    velocities: velocities.iter().map(|v| v.to_array()).collect(),
-                    path: path.iter().map(|p| [p.x, p.y, p.heading]).collect(),
-                }))
-            }
-            _ => {
-                let features = bundle.human.decode(&codes)?;
-                let flat = features.flatten_all()?.to_vec1::<f32>()?;
-                let joints = human::recover_from_ric(&flat)?;
-                Ok(Sample::Human(HumanSample {
-                    tokens: codes,
-                    finish_reason,
-                    fps,
-                    duration_s: joints.len() as f32 / fps,
-                    joints,
-                    features: include_features
-                        .then(|| features.to_vec2::<f32>())
-                        .transpose()?,
-                }))
-            }
+    Ok(match answer {
+        Answer::Text(text) => Parsed::Text(text),
+        Answer::Motion { gait, codes } => Parsed::Motion {
+            gait: gait.or(sequence.forced_gait),
+            codes,
         },
+    })
+}
+
+/// Where a goal-task sample ended relative to its goal cell.
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct GoalOutcome {
+    pub cell: u32,
+    /// The cell of the end position (None: outside the grid).
+    pub end_cell: Option<u32>,
+    pub reached: bool,
+}
+
+/// How finished samples are turned into output.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct FinishOptions {
+    /// Include raw 263-d features of human motions.
+    pub include_features: bool,
+    /// The goal cell of a goal request (to report whether it was reached).
+    pub goal_cell: Option<u32>,
+}
+
+/// Turns finished sequences into samples. Motions of one embodiment and length are decoded by
+/// the VQ-VAE in one batch.
+pub fn finish_all(
+    bundle: &ModelBundle,
+    items: &[(&Sequence, FinishOptions)],
+) -> Vec<Result<Sample, GenerateError>> {
+    let sequences: Vec<&Sequence> = items.iter().map(|(s, _)| *s).collect();
+    let parsed: Vec<Result<Parsed, GenerateError>> =
+        sequences.iter().map(|s| parse(bundle, s)).collect();
+    let mut features: Vec<Option<Result<Tensor, GenerateError>>> =
+        sequences.iter().map(|_| None).collect();
+    for kind in [OutputKind::RobotMotion, OutputKind::HumanMotion] {
+        let tokenizer = match kind {
+            OutputKind::RobotMotion => &bundle.robot,
+            _ => &bundle.human,
+        };
+        let members: Vec<(usize, &[u32])> = parsed
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| sequences[*i].task.output() == kind)
+            .filter_map(|(i, p)| match p {
+                Ok(Parsed::Motion { codes, .. }) => Some((i, codes.as_slice())),
+                _ => None,
+            })
+            .collect();
+        for (i, decoded) in decode_grouped(tokenizer, &members) {
+            features[i] = Some(decoded);
+        }
     }
+    parsed
+        .into_iter()
+        .zip(features)
+        .zip(items)
+        .map(|((parsed, features), (sequence, options))| {
+            let finish_reason = sequence.finish.unwrap_or(FinishReason::Length);
+            match parsed? {
+                Parsed::Text(text) => Ok(Sample::Caption(CaptionSample {
+                    text,
+                    finish_reason,
+                })),
+                Parsed::Motion { gait, codes } => {
+                    let features = features.expect("every motion was decoded")?;
+                    if sequence.task.output() == OutputKind::RobotMotion {
+                        robot_sample(
+                            bundle,
+                            gait,
+                            codes,
+                            &features,
+                            finish_reason,
+                            options.goal_cell,
+                        )
+                        .map(Sample::Robot)
+                    } else {
+                        human_sample(
+                            bundle,
+                            codes,
+                            &features,
+                            finish_reason,
+                            options.include_features,
+                        )
+                        .map(Sample::Human)
+                    }
+                }
+            }
+        })
+        .collect()
+}
+
+/// Decodes code sequences, batching those of equal length (a batch must not mix lengths: the
+/// decoder's zero padding at the ends would differ).
+fn decode_grouped(
+    tokenizer: &MotionTokenizer,
+    members: &[(usize, &[u32])],
+) -> Vec<(usize, Result<Tensor, GenerateError>)> {
+    let mut by_length: std::collections::BTreeMap<usize, Vec<(usize, &[u32])>> = Default::default();
+    for &(i, codes) in members {
+        by_length.entry(codes.len()).or_default().push((i, codes));
+    }
+    let mut out = Vec::with_capacity(members.len());
+    for group in by_length.values() {
+        let codes: Vec<&[u32]> = group.iter().map(|(_, c)| *c).collect();
+        match tokenizer.decode_batch(&codes) {
+            Ok(decoded) => out.extend(
+                group
+                    .iter()
+                    .map(|(i, _)| *i)
+                    .zip(decoded.into_iter().map(Ok)),
+            ),
+            Err(e) => {
+                let message = e.to_string();
+                out.extend(
+                    group
+                        .iter()
+                        .map(|(i, _)| (*i, Err(GenerateError::Invalid(message.clone())))),
+                );
+            }
+        }
+    }
+    out
+}
+
+fn robot_sample(
+    bundle: &ModelBundle,
+    gait: Option<Gait>,
+    codes: Vec<u32>,
+    features: &Tensor,
+    finish_reason: FinishReason,
+    goal_cell: Option<u32>,
+) -> Result<RobotSample, GenerateError> {
+    let fps = bundle.config.motion.fps;
+    let flat = features.flatten_all()?.to_vec1::<f32>()?;
+    let velocities = robot::velocities_from_flat(&flat)?;
+    let path = robot::integrate(&velocities, fps, Pose2::default())?;
+    let end_pose = path.last().copied().unwrap_or_default();
+    let grid = &bundle.config.goal_grid;
+    let goal = goal_cell.map(|cell| GoalOutcome {
+        cell,
+        end_cell: grid.cell_of(end_pose.x, end_pose.y),
+        reached: grid.contains(cell, end_pose.x, end_pose.y),
+    });
+    Ok(RobotSample {
+        gait,
+        tokens: codes,
+        finish_reason,
+        fps,
+        duration_s: velocities.len() as f32 / fps,
+        end_pose,
+        velocities: velocities.iter().map(|v| v.to_array()).collect(),
+        path: path.iter().map(|p| [p.x, p.y, p.heading]).collect(),
+        goal,
+    })
+}
+
+fn human_sample(
+    bundle: &ModelBundle,
+    codes: Vec<u32>,
+    features: &Tensor,
+    finish_reason: FinishReason,
+    include_features: bool,
+) -> Result<HumanSample, GenerateError> {
+    let fps = bundle.config.motion.fps;
+    let flat = features.flatten_all()?.to_vec1::<f32>()?;
+    let joints = human::recover_from_ric(&flat)?;
+    Ok(HumanSample {
+        tokens: codes,
+        finish_reason,
+        fps,
+        duration_s: joints.len() as f32 / fps,
+        joints,
+        features: include_features
+            .then(|| features.to_vec2::<f32>())
+            .transpose()?,
+    })
 }
 
 /// Runs a request to completion, all its samples in one batch.
@@ -273,8 +416,19 @@ pub fn generate(
     let mut sequences = prepare(bundle, request)?;
     let mut stepper = Stepper::new(&bundle.gpt, &bundle.template);
     run_to_completion(&mut stepper, &mut sequences)?;
-    sequences
-        .iter()
-        .map(|s| finish(bundle, s, include_features))
-        .collect()
+    let options = FinishOptions {
+        include_features,
+        goal_cell: request.goal_cell(),
+    };
+    let items: Vec<(&Sequence, FinishOptions)> = sequences.iter().map(|s| (s, options)).collect();
+    finish_all(bundle, &items).into_iter().collect()
+}
+
+impl GenerationRequest {
+    pub fn goal_cell(&self) -> Option<u32> {
+        match self.input {
+            TaskInput::GoalCell(cell) => Some(cell),
+            _ => None,
+        }
+    }
 }

@@ -13,7 +13,7 @@ use super::sampling::{Sampler, SamplingParams};
 use crate::model::gpt2::{Gpt2, GptError, HeadRows, KvCache, Outputs, SequenceStep};
 use crate::model::template::{Gait, Phase, Task, Template};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum FinishReason {
     /// The model emitted the task's end token.
@@ -64,6 +64,11 @@ impl Sequence {
 
     pub fn prompt_len(&self) -> usize {
         self.prompt.len()
+    }
+
+    /// The most positions this sequence can occupy: its prompt and its answer limit.
+    pub fn token_budget(&self) -> usize {
+        self.prompt.len() + self.max_new_tokens
     }
 
     /// The answer without its end token.

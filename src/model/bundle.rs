@@ -13,6 +13,7 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -194,7 +195,8 @@ impl BundleConfig {
 /// A motion VQ-VAE with the statistics its features are normalised with.
 #[derive(Debug)]
 pub struct MotionTokenizer {
-    pub vqvae: VqVae,
+    /// Shared with streaming decoders.
+    pub vqvae: Arc<VqVae>,
     pub normalizer: Normalizer,
 }
 
@@ -210,6 +212,27 @@ impl MotionTokenizer {
     pub fn decode(&self, codes: &[u32]) -> Result<Tensor, super::vqvae::VqVaeError> {
         let normalised = self.vqvae.decode_codes(codes)?;
         self.normalizer.denormalize(&normalised)
+    }
+
+    /// Code sequences of one length -> raw features `[T, D]` each, in one decoder batch.
+    pub fn decode_batch(&self, codes: &[&[u32]]) -> Result<Vec<Tensor>, super::vqvae::VqVaeError> {
+        let Some(first) = codes.first() else {
+            return Ok(Vec::new());
+        };
+        if codes.iter().any(|c| c.len() != first.len()) {
+            return Err(super::vqvae::VqVaeError::Config(
+                "a decoder batch needs code sequences of one length".into(),
+            ));
+        }
+        for c in codes {
+            self.vqvae.check_codes(c)?;
+        }
+        let flat: Vec<u32> = codes.iter().flat_map(|c| c.iter().copied()).collect();
+        let batch = Tensor::from_vec(flat, (codes.len(), first.len()), self.vqvae.device())?;
+        let decoded = self.vqvae.decode(&batch)?;
+        (0..codes.len())
+            .map(|i| self.normalizer.denormalize(&decoded.get(i)?))
+            .collect()
     }
 }
 
@@ -326,7 +349,7 @@ fn load_motion_tokenizer(
     let normalizer = Normalizer::new(stat(MEAN_KEY)?, stat(STD_KEY)?, config.input_dim)
         .map_err(|e| invalid(path, e))?;
     let vb = VarBuilder::from_tensors(tensors, DType::F32, device);
-    let vqvae = VqVae::load(vb, config).map_err(|e| invalid(path, e))?;
+    let vqvae = Arc::new(VqVae::load(vb, config).map_err(|e| invalid(path, e))?);
     Ok(MotionTokenizer { vqvae, normalizer })
 }
 

@@ -171,44 +171,53 @@ impl VqVaeConfig {
 
     /// Checks that the numbers describe a model this module can build and run.
     pub fn validate(&self) -> Result<()> {
+        self.check_sizes()?;
+        self.check_time_axis()
+    }
+
+    fn check_sizes(&self) -> Result<()> {
         let positive = [
             ("input_dim", self.input_dim),
             ("nb_code", self.nb_code),
             ("code_dim", self.code_dim),
             ("output_emb_width", self.output_emb_width),
             ("width", self.width),
-            ("dilation_growth_rate", self.dilation_growth_rate),
         ];
         if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
-            return Err(config_error(format!("{name} must be positive")));
+            return Err(VqVaeError::Config(format!("{name} must be positive")));
         }
         if self.output_emb_width != self.code_dim {
-            return Err(config_error(format!(
+            return Err(VqVaeError::Config(format!(
                 "output_emb_width ({}) must equal code_dim ({}): the quantizer compares encoder outputs with codebook rows",
                 self.output_emb_width, self.code_dim
             )));
         }
         if self.nb_code > u32::MAX as usize {
-            return Err(config_error("nb_code does not fit u32 codes".into()));
+            return Err(VqVaeError::Config("nb_code does not fit u32 codes".into()));
         }
+        Ok(())
+    }
+
+    fn check_time_axis(&self) -> Result<()> {
         // T2M-GPT's decoder always upsamples by 2, so any other stride would not invert the
         // encoder's downsampling.
         if self.stride_t != 2 {
-            return Err(config_error(format!(
+            return Err(VqVaeError::Config(format!(
                 "stride_t must be 2 (the T2M-GPT decoder upsamples by 2), got {}",
                 self.stride_t
             )));
         }
         if self.down_t > MAX_DOWN_T {
-            return Err(config_error(format!(
+            return Err(VqVaeError::Config(format!(
                 "down_t must be at most {MAX_DOWN_T}, got {}",
                 self.down_t
             )));
         }
         match self.res_stack_reach() {
-            Some(reach) if reach <= i32::MAX as usize => Ok(()),
-            _ => Err(config_error(
-                "depth and dilation_growth_rate give dilations too large to compute".into(),
+            Some(reach) if self.dilation_growth_rate > 0 && reach <= i32::MAX as usize => Ok(()),
+            _ => Err(VqVaeError::Config(
+                "dilation_growth_rate must be positive and, with depth, give dilations below 2^31"
+                    .into(),
             )),
         }
     }
@@ -283,10 +292,6 @@ impl VqVaeConfig {
     }
 }
 
-fn config_error(msg: String) -> VqVaeError {
-    VqVaeError::Config(msg)
-}
-
 fn encoder_layer(index: usize) -> String {
     format!("encoder.model.{index}")
 }
@@ -300,6 +305,23 @@ fn push_conv(specs: &mut Vec<TensorSpec>, name: &str, c_out: usize, c_in: usize,
     specs.push((format!("{name}.bias"), vec![c_out]));
 }
 
+/// A 1-D convolution that zero-pads its input itself. candle's conv1d backward computes
+/// `(l_in - 1) * stride - 2 * padding + ...` in `usize` and panics in debug builds whenever a
+/// sequence is shorter than about twice the padding, which T2M-GPT's 64-frame training
+/// windows reach at dilation 9; padding outside the conv is the same computation without it.
+#[derive(Debug)]
+struct PaddedConv {
+    conv: Conv1d,
+    padding: usize,
+}
+
+impl PaddedConv {
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        self.conv
+            .forward(&x.pad_with_zeros(2, self.padding, self.padding)?)
+    }
+}
+
 /// Builds a conv layer from `vb`, naming the layer in the error so that a bad checkpoint
 /// points at the offending tensor.
 fn conv(
@@ -308,15 +330,22 @@ fn conv(
     c_out: usize,
     kernel: usize,
     cfg: Conv1dConfig,
-) -> Result<Conv1d> {
-    candle_nn::conv1d(c_in, c_out, kernel, cfg, vb.clone()).map_err(|source| VqVaeError::Weight {
-        name: vb.prefix(),
-        source,
+) -> Result<PaddedConv> {
+    let unpadded = Conv1dConfig { padding: 0, ..cfg };
+    let conv = candle_nn::conv1d(c_in, c_out, kernel, unpadded, vb.clone()).map_err(|source| {
+        VqVaeError::Weight {
+            name: vb.prefix(),
+            source,
+        }
+    })?;
+    Ok(PaddedConv {
+        conv,
+        padding: cfg.padding,
     })
 }
 
 /// A stride-1 convolution whose output keeps the input length.
-fn same_conv(vb: &VarBuilder, c_in: usize, c_out: usize, dilation: usize) -> Result<Conv1d> {
+fn same_conv(vb: &VarBuilder, c_in: usize, c_out: usize, dilation: usize) -> Result<PaddedConv> {
     let cfg = Conv1dConfig {
         padding: dilation,
         dilation,
@@ -351,8 +380,8 @@ fn ensure_finite(x: &Tensor, what: &'static str) -> Result<()> {
 /// Pre-activation residual block: `x + conv2(act(conv1(act(x))))`.
 #[derive(Debug)]
 struct ResBlock {
-    conv1: Conv1d,
-    conv2: Conv1d,
+    conv1: PaddedConv,
+    conv2: PaddedConv,
     activation: Activation,
 }
 
@@ -403,15 +432,15 @@ impl ResStack {
 
 #[derive(Debug)]
 struct DownStage {
-    conv: Conv1d,
+    conv: PaddedConv,
     res: ResStack,
 }
 
 #[derive(Debug)]
 struct Encoder {
-    input: Conv1d,
+    input: PaddedConv,
     stages: Vec<DownStage>,
-    output: Conv1d,
+    output: PaddedConv,
 }
 
 impl Encoder {
@@ -456,15 +485,15 @@ impl Encoder {
 #[derive(Debug)]
 struct UpStage {
     res: ResStack,
-    conv: Conv1d,
+    conv: PaddedConv,
 }
 
 #[derive(Debug)]
 struct Decoder {
-    input: Conv1d,
+    input: PaddedConv,
     stages: Vec<UpStage>,
-    hidden: Conv1d,
-    output: Conv1d,
+    hidden: PaddedConv,
+    output: PaddedConv,
 }
 
 impl Decoder {
@@ -510,8 +539,8 @@ pub struct VqVae {
 
 impl VqVae {
     /// Builds the model from `vb`, rooted where the checkpoint keys start after `vqvae.`
-    /// (`encoder.model.0.weight`, ..., `quantizer.codebook`). Over a `VarMap` this creates
-    /// a randomly initialised, trainable model.
+    /// (`encoder.model.0.weight`, ..., `quantizer.codebook`; use `vb.pp("vqvae")` over a
+    /// prefixed file). Over a `VarMap` this creates a randomly initialised, trainable model.
     pub fn load(vb: VarBuilder, cfg: &VqVaeConfig) -> Result<Self> {
         cfg.validate()?;
         // A unit-scale normal codebook sits where fresh encoder outputs land, so that every
@@ -580,7 +609,7 @@ impl VqVae {
     /// `[B, N * frames_per_token, input_dim]`: T2M-GPT's `forward_decoder`, batched.
     pub fn decode(&self, codes: &Tensor) -> Result<Tensor> {
         self.check_code_tensor(codes)?;
-        self.decode_unchecked(codes)
+        self.decode_unchecked(&codes.to_device(self.device())?)
     }
 
     /// Decodes one code sequence into `[N * frames_per_token, input_dim]`.
@@ -607,6 +636,7 @@ impl VqVae {
     fn encode_latent(&self, x: &Tensor) -> Result<Tensor> {
         self.check_motion(x)?;
         let x = x
+            .to_device(self.device())?
             .to_dtype(self.codebook.dtype())?
             .transpose(1, 2)?
             .contiguous()?;
@@ -686,7 +716,7 @@ impl VqVae {
         bad.map_or(Ok(()), |code| Err(self.out_of_range(code)))
     }
 
-    fn check_codes(&self, codes: &[u32]) -> Result<()> {
+    pub fn check_codes(&self, codes: &[u32]) -> Result<()> {
         let bad = codes.iter().find(|&&c| !self.code_in_range(i64::from(c)));
         bad.map_or(Ok(()), |&code| Err(self.out_of_range(i64::from(code))))
     }
@@ -872,12 +902,13 @@ impl Span {
 
 /// The decoder's receptive field in tokens.
 ///
-/// In a decoded sequence (of any length, given enough tokens on either side) the
-/// `frames_per_token` output frames of token `j` depend on exactly the tokens
-/// `j - left ..= j + right`: each of those tokens influences at least one of the frames, and
-/// no other token influences any. Per frame the window is narrower and is given by
-/// [`DecoderReach::tokens_for_frame`]. Near the ends of a sequence the window is clipped, and
-/// the zero padding there stands in for the missing tokens.
+/// In a decoded sequence the `frames_per_token` output frames of token `j` depend on exactly
+/// the tokens `j - left ..= j + right`: no other token can change any of them, and each of
+/// those tokens is connected to at least one of them (a particular input can still hide a
+/// dependence when every ReLU on the connecting paths happens to be off). Per frame the
+/// window is narrower and is given by [`DecoderReach::tokens_for_frame`]. Near the ends of a
+/// sequence the window is clipped, and the decoder's zero padding stands in for the missing
+/// tokens.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct DecoderReach {
     pub left: usize,
@@ -918,7 +949,7 @@ impl DecoderReach {
     /// not clipped, as the sequence length is not known here).
     pub fn tokens_for_frame(&self, frame: usize) -> RangeInclusive<usize> {
         let (token, phase) = (frame / self.frames_per_token, frame % self.frames_per_token);
-        token.saturating_sub(self.behind[phase])..=token + self.ahead[phase]
+        token.saturating_sub(self.behind[phase])..=token.saturating_add(self.ahead[phase])
     }
 
     /// Number of leading frames that no later code can change once `n_codes` codes are known.
@@ -1148,14 +1179,37 @@ mod tests {
         Ok(())
     }
 
+    /// Gradients reach every layer on a T2M-GPT training window (64 frames, 16 tokens), which
+    /// is shorter than twice the largest padding at token resolution.
     #[test]
     fn random_model_is_trainable() -> Result<()> {
         let cfg = human_config();
         let (varmap, model) = random_model(&cfg)?;
-        let x = Tensor::randn(0f32, 1., (2, 16, cfg.input_dim), &Device::Cpu)?;
-        assert_eq!(model.forward(&x)?.dims(), &[2, 16, cfg.input_dim]);
-        // Variables, not constants: a later training loop can optimise all of them.
         assert_eq!(varmap.all_vars().len(), cfg.tensor_shapes().len());
+        let x = Tensor::randn(0f32, 1., (2, 64, cfg.input_dim), &Device::Cpu)?;
+        let codes: Vec<u32> = (0..16).collect();
+        let loss = (model.encode_latent(&x)?.sqr()?.sum_all()?
+            + model.decode_codes(&codes)?.sqr()?.sum_all()?)?;
+        let grads = loss.backward()?;
+        let vars = varmap.data().lock().unwrap();
+        for (name, _) in cfg.tensor_shapes() {
+            assert!(
+                grads.get(vars[&name].as_tensor()).is_some(),
+                "no gradient for {name}"
+            );
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn lengths_that_are_not_a_token_multiple_are_floored() -> Result<()> {
+        let cfg = human_config();
+        let (_varmap, model) = random_model(&cfg)?;
+        for (frames, tokens) in [(4, 1), (7, 1), (10, 2), (16, 4)] {
+            let x = Tensor::randn(0f32, 1., (2, frames, cfg.input_dim), &Device::Cpu)?;
+            assert_eq!(model.encode(&x)?.dims(), &[2, tokens]);
+            assert_eq!(model.forward(&x)?.dims(), &[2, 4 * tokens, cfg.input_dim]);
+        }
         Ok(())
     }
 
@@ -1207,20 +1261,21 @@ mod tests {
     }
 
     #[test]
-    fn unknown_activation_is_a_parse_error() -> Result<()> {
-        let dir = tempfile::tempdir().map_err(|source| VqVaeError::Io {
-            path: "tempdir".into(),
-            source,
-        })?;
+    fn arch_json_activations() {
+        let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("arch.json");
         let mut json = serde_json::to_value(VqVaeConfig::t2m_gpt_humanml3d()).unwrap();
+        json["activation"] = "gelu".into();
+        std::fs::write(&path, json.to_string()).unwrap();
+        let cfg = VqVaeConfig::from_arch_json(&path).unwrap();
+        assert_eq!(cfg.activation, Activation::Gelu);
+
         json["activation"] = "tanh".into();
         std::fs::write(&path, json.to_string()).unwrap();
         assert!(matches!(
             VqVaeConfig::from_arch_json(&path),
             Err(VqVaeError::Json { .. })
         ));
-        Ok(())
     }
 
     fn human_checkpoint_tensors(dir: &Path) -> Result<HashMap<String, Tensor>> {

@@ -81,7 +81,7 @@ pub fn velocities_to_flat(velocities: &[BodyVelocity]) -> Vec<f32> {
 
 /// A planar pose in the start frame (x forward, y left, metres). The heading is not wrapped:
 /// it is the total turn in radians (counter-clockwise positive), so two full turns read 4 pi.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Pose2 {
     pub x: f32,
     pub y: f32,

@@ -1,0 +1,7 @@
+//! The network API: REST handlers, their types and errors, the OpenAPI document and the server.
+
+pub mod error;
+pub mod openapi;
+pub mod rest;
+pub mod server;
+pub mod types;

@@ -1,0 +1,146 @@
+//! The HTTP server: routes, limits, tracing, metrics and graceful shutdown.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::DefaultBodyLimit;
+use axum::routing::{get, post};
+use axum::Router;
+use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
+use tower_http::trace::TraceLayer;
+
+use super::rest::{self, AppState};
+use crate::engine::batcher::Engine;
+
+pub fn router(state: Arc<AppState>) -> Router {
+    let body_limit = state.body_limit;
+    Router::new()
+        .route("/v1/robot/motion", post(rest::robot_motion))
+        .route("/v1/robot/goal", post(rest::robot_goal))
+        .route("/v1/robot/caption", post(rest::robot_caption))
+        .route("/v1/human/motion", post(rest::human_motion))
+        .route("/v1/human/answer", post(rest::human_answer))
+        .route("/v1/human/caption", post(rest::human_caption))
+        .route("/v1/models", get(rest::models))
+        .route("/health/live", get(rest::live))
+        .route("/health/ready", get(rest::ready))
+        .route("/metrics", get(rest::metrics))
+        .route("/openapi.json", get(rest::openapi))
+        .fallback(rest::not_found)
+        .layer(DefaultBodyLimit::max(body_limit))
+        .layer(TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+/// Installs the Prometheus recorder (once per process).
+pub fn install_metrics() -> anyhow::Result<PrometheusHandle> {
+    let seconds = [
+        0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0,
+    ];
+    let handle = PrometheusBuilder::new()
+        .set_buckets_for_metric(Matcher::Suffix("_seconds".into()), &seconds)?
+        .install_recorder()?;
+    describe_metrics();
+    Ok(handle)
+}
+
+fn describe_metrics() {
+    use metrics::{describe_counter, describe_gauge, describe_histogram, Unit};
+    describe_counter!("motionglot_requests_total", "Requests by task and outcome");
+    describe_counter!("motionglot_generated_tokens_total", "Tokens generated");
+    describe_gauge!("motionglot_queue_size", "Requests waiting for a batch slot");
+    describe_gauge!("motionglot_batch_size", "Samples in the running batch");
+    describe_gauge!(
+        "motionglot_waiting_requests",
+        "Requests held by the batcher until they fit"
+    );
+    describe_histogram!(
+        "motionglot_queue_duration_seconds",
+        Unit::Seconds,
+        "Time from submission to admission"
+    );
+    describe_histogram!(
+        "motionglot_time_to_first_token_seconds",
+        Unit::Seconds,
+        "Time from submission to the first generated token"
+    );
+    describe_histogram!(
+        "motionglot_inference_duration_seconds",
+        Unit::Seconds,
+        "Time from admission to the last sample"
+    );
+    describe_histogram!(
+        "motionglot_request_duration_seconds",
+        Unit::Seconds,
+        "End-to-end time in the engine"
+    );
+    describe_histogram!(
+        "motionglot_batch_step_duration_seconds",
+        Unit::Seconds,
+        "One batched decode step"
+    );
+}
+
+pub struct ServeOptions {
+    pub http_addr: SocketAddr,
+    pub body_limit: usize,
+    pub shutdown_grace: Duration,
+}
+
+/// Serves until SIGTERM or Ctrl-C, then drains: readiness fails at once, new requests get 503,
+/// running ones may finish within the grace period.
+pub async fn serve(
+    engine: Engine,
+    metrics: Option<PrometheusHandle>,
+    options: ServeOptions,
+) -> anyhow::Result<()> {
+    let listener = tokio::net::TcpListener::bind(options.http_addr).await?;
+    let local = listener.local_addr()?;
+    // One line on stdout so that scripts and tests can find an ephemeral port.
+    println!("{}", serde_json::json!({ "http": local.to_string() }));
+    tracing::info!(%local, bundle = %engine.bundle().config.name, "serving HTTP");
+    let state = Arc::new(AppState {
+        engine: engine.clone(),
+        metrics,
+        body_limit: options.body_limit,
+    });
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let server = axum::serve(listener, router(state)).with_graceful_shutdown({
+        let mut stop = stop_rx.clone();
+        async move {
+            let _ = stop.wait_for(|s| *s).await;
+        }
+    });
+    let server = tokio::spawn(async move { server.await });
+    shutdown_signal().await;
+    tracing::info!("shutting down: draining");
+    engine.drain();
+    let _ = stop_tx.send(true);
+    match tokio::time::timeout(options.shutdown_grace, server).await {
+        Ok(result) => result??,
+        Err(_) => tracing::warn!("grace period over; closing remaining connections"),
+    }
+    Ok(())
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = terminate => {},
+    }
+}

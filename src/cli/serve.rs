@@ -1,0 +1,76 @@
+//! `motionglot serve`: the HTTP service on a bundle.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use clap::Args;
+
+use crate::api::server::{install_metrics, serve, ServeOptions};
+use crate::engine::batcher::{Engine, EngineConfig};
+use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+
+#[derive(Args)]
+pub struct ServeArgs {
+    /// The model bundle to serve.
+    #[arg(long, default_value = DEFAULT_BUNDLE, env = "MOTIONGLOT_BUNDLE")]
+    bundle: PathBuf,
+    /// HTTP address; port 0 picks a free port (the bound address is printed as JSON on stdout).
+    #[arg(long, default_value = "127.0.0.1:8080", env = "MOTIONGLOT_HTTP_ADDR")]
+    http_addr: SocketAddr,
+    /// Most samples decoded together.
+    #[arg(long, default_value_t = 32, env = "MOTIONGLOT_MAX_BATCH_SIZE")]
+    max_batch_size: usize,
+    /// Most requests waiting for a batch slot (more get 429).
+    #[arg(long, default_value_t = 64, env = "MOTIONGLOT_MAX_QUEUE")]
+    max_queue: usize,
+    /// Most tokens (prompts + answer limits) in the running batch.
+    #[arg(long, default_value_t = 8192, env = "MOTIONGLOT_MAX_BATCH_TOKENS")]
+    max_batch_tokens: usize,
+    /// Longest wait in the queue, in milliseconds (then 504).
+    #[arg(long, default_value_t = 30_000, env = "MOTIONGLOT_MAX_QUEUE_WAIT_MS")]
+    max_queue_wait_ms: u64,
+    /// Longest total time of a request, in milliseconds (then 504).
+    #[arg(long, default_value_t = 120_000, env = "MOTIONGLOT_REQUEST_TIMEOUT_MS")]
+    request_timeout_ms: u64,
+    /// Threads for the model's matrix work (default: all cores).
+    #[arg(long, env = "MOTIONGLOT_THREADS")]
+    threads: Option<usize>,
+    /// Largest accepted request body in bytes (then 413).
+    #[arg(long, default_value_t = 4 * 1024 * 1024, env = "MOTIONGLOT_BODY_LIMIT")]
+    body_limit: usize,
+    /// How long running requests may finish after SIGTERM, in seconds.
+    #[arg(long, default_value_t = 20, env = "MOTIONGLOT_SHUTDOWN_GRACE_S")]
+    shutdown_grace_s: u64,
+}
+
+pub fn run(args: ServeArgs) -> anyhow::Result<()> {
+    if let Some(threads) = args.threads {
+        // candle's matmuls read this once, on first use.
+        std::env::set_var("RAYON_NUM_THREADS", threads.max(1).to_string());
+    }
+    let bundle = Arc::new(ModelBundle::load(&args.bundle, &candle_core::Device::Cpu)?);
+    let config = EngineConfig {
+        max_batch_size: args.max_batch_size.max(1),
+        max_queue: args.max_queue.max(1),
+        max_batch_tokens: args.max_batch_tokens.max(1),
+        max_queue_wait: Duration::from_millis(args.max_queue_wait_ms),
+        max_request_time: Duration::from_millis(args.request_timeout_ms),
+    };
+    let metrics = install_metrics()?;
+    let engine = Engine::start(bundle, config);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(serve(
+        engine,
+        Some(metrics),
+        ServeOptions {
+            http_addr: args.http_addr,
+            body_limit: args.body_limit,
+            shutdown_grace: Duration::from_secs(args.shutdown_grace_s),
+        },
+    ))
+}

@@ -1,0 +1,148 @@
+//! Motion frames of one sample as soon as they are final, while its codes are still being
+//! generated: the VQ-VAE's windowed decode, then the embodiment's conversion.
+
+use serde::Serialize;
+
+use super::generate::GenerateError;
+use crate::model::bundle::{ModelBundle, MotionTokenizer};
+use crate::model::template::OutputKind;
+use crate::model::vqvae::StreamingDecoder;
+use crate::motion::human::{self, Pose};
+use crate::motion::robot::{self, Pose2};
+
+/// Frames `start_frame ..` of one sample.
+#[derive(Debug, Clone, Serialize)]
+#[serde(untagged)]
+pub enum MotionChunk {
+    Robot {
+        start_frame: usize,
+        /// Per frame (v_forward, v_left, yaw_rate).
+        velocities: Vec<[f32; 3]>,
+        /// Per frame end, (x, y, heading).
+        path: Vec<[f32; 3]>,
+    },
+    Human {
+        start_frame: usize,
+        joints: Vec<Pose>,
+    },
+}
+
+impl MotionChunk {
+    pub fn frames(&self) -> usize {
+        match self {
+            MotionChunk::Robot { velocities, .. } => velocities.len(),
+            MotionChunk::Human { joints, .. } => joints.len(),
+        }
+    }
+}
+
+enum Embodiment {
+    Robot {
+        pose: Pose2,
+    },
+    /// recover_from_ric is a running sum over frames, so the features so far are kept and the
+    /// joints of new frames recovered from the whole prefix.
+    Human {
+        features: Vec<f32>,
+    },
+}
+
+pub struct SampleStream {
+    decoder: Option<StreamingDecoder>,
+    embodiment: Embodiment,
+    frames_sent: usize,
+    fps: f32,
+}
+
+impl SampleStream {
+    /// A stream for a motion task; None for a text task.
+    pub fn new(bundle: &ModelBundle, kind: OutputKind) -> Option<Self> {
+        let (tokenizer, embodiment) = match kind {
+            OutputKind::RobotMotion => (
+                &bundle.robot,
+                Embodiment::Robot {
+                    pose: Pose2::default(),
+                },
+            ),
+            OutputKind::HumanMotion => (
+                &bundle.human,
+                Embodiment::Human {
+                    features: Vec::new(),
+                },
+            ),
+            OutputKind::Text => return None,
+        };
+        Some(Self {
+            decoder: Some(StreamingDecoder::new(tokenizer.vqvae.clone())),
+            embodiment,
+            frames_sent: 0,
+            fps: bundle.config.motion.fps,
+        })
+    }
+
+    /// Adds one motion code; returns the frames that became final.
+    pub fn push(
+        &mut self,
+        bundle: &ModelBundle,
+        code: u32,
+    ) -> Result<Option<MotionChunk>, GenerateError> {
+        let Some(decoder) = self.decoder.as_mut() else {
+            return Ok(None);
+        };
+        let frames = decoder.push(&[code])?;
+        self.convert(bundle, frames)
+    }
+
+    /// The motion ended: returns the remaining frames.
+    pub fn finish(&mut self, bundle: &ModelBundle) -> Result<Option<MotionChunk>, GenerateError> {
+        let Some(decoder) = self.decoder.take() else {
+            return Ok(None);
+        };
+        if decoder.codes_pushed() == 0 {
+            return Ok(None);
+        }
+        let frames = decoder.finish()?;
+        self.convert(bundle, frames)
+    }
+
+    fn tokenizer<'b>(&self, bundle: &'b ModelBundle) -> &'b MotionTokenizer {
+        match self.embodiment {
+            Embodiment::Robot { .. } => &bundle.robot,
+            Embodiment::Human { .. } => &bundle.human,
+        }
+    }
+
+    fn convert(
+        &mut self,
+        bundle: &ModelBundle,
+        normalised: candle_core::Tensor,
+    ) -> Result<Option<MotionChunk>, GenerateError> {
+        if normalised.dim(0)? == 0 {
+            return Ok(None);
+        }
+        let raw = self.tokenizer(bundle).normalizer.denormalize(&normalised)?;
+        let flat = raw.flatten_all()?.to_vec1::<f32>()?;
+        let start_frame = self.frames_sent;
+        let chunk = match &mut self.embodiment {
+            Embodiment::Robot { pose } => {
+                let velocities = robot::velocities_from_flat(&flat)?;
+                let path = robot::integrate_from(pose, &velocities, self.fps)?;
+                MotionChunk::Robot {
+                    start_frame,
+                    velocities: velocities.iter().map(|v| v.to_array()).collect(),
+                    path: path.iter().map(|p| [p.x, p.y, p.heading]).collect(),
+                }
+            }
+            Embodiment::Human { features } => {
+                features.extend_from_slice(&flat);
+                let joints = human::recover_from_ric(features)?;
+                MotionChunk::Human {
+                    start_frame,
+                    joints: joints[start_frame..].to_vec(),
+                }
+            }
+        };
+        self.frames_sent += chunk.frames();
+        Ok(Some(chunk))
+    }
+}
