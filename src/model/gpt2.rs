@@ -6,7 +6,7 @@
 //! tokens of the batch; attention runs per sequence against that sequence's own cache, which is
 //! why sequences of different lengths need no padding.
 
-use candle_core::{DType, Device, IndexOp, Module, Tensor};
+use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{LayerNorm, VarBuilder};
 use serde::{Deserialize, Serialize};
 
@@ -180,11 +180,11 @@ impl Block {
     }
 }
 
-/// Keys and values of one layer of one sequence, `[heads, capacity, head_dim]`, written in place.
-#[derive(Debug)]
+/// Keys and values of one layer of one sequence, `[len, n_embd]` row-major (heads side by side).
+#[derive(Debug, Default)]
 struct LayerCache {
-    keys: Tensor,
-    values: Tensor,
+    keys: Vec<f32>,
+    values: Vec<f32>,
 }
 
 /// The attention cache of one sequence. Dropping it is how a sequence leaves the batch.
@@ -192,7 +192,6 @@ struct LayerCache {
 pub struct KvCache {
     layers: Vec<LayerCache>,
     len: usize,
-    capacity: usize,
 }
 
 impl KvCache {
@@ -203,28 +202,6 @@ impl KvCache {
 
     pub fn is_empty(&self) -> bool {
         self.len == 0
-    }
-
-    /// Grows the buffers geometrically so that appending is amortised O(1) copies.
-    fn reserve(&mut self, needed: usize, cfg: &Config, device: &Device) -> candle_core::Result<()> {
-        if needed <= self.capacity {
-            return Ok(());
-        }
-        let capacity = needed.max(self.capacity * 2).max(32).min(cfg.n_positions);
-        let shape = (cfg.n_head, capacity, cfg.head_dim());
-        let mut layers = Vec::with_capacity(cfg.n_layer);
-        for layer in 0..cfg.n_layer {
-            let keys = Tensor::zeros(shape, DType::F32, device)?;
-            let values = Tensor::zeros(shape, DType::F32, device)?;
-            if let Some(old) = self.layers.get(layer) {
-                keys.slice_set(&old.keys, 1, 0)?;
-                values.slice_set(&old.values, 1, 0)?;
-            }
-            layers.push(LayerCache { keys, values });
-        }
-        self.layers = layers;
-        self.capacity = capacity;
-        Ok(())
     }
 }
 
@@ -322,9 +299,10 @@ impl Gpt2 {
 
     pub fn new_cache(&self) -> KvCache {
         KvCache {
-            layers: Vec::new(),
+            layers: (0..self.config.n_layer)
+                .map(|_| LayerCache::default())
+                .collect(),
             len: 0,
-            capacity: 0,
         }
     }
 
@@ -336,11 +314,6 @@ impl Gpt2 {
         outputs: Outputs,
     ) -> Result<Tensor, GptError> {
         self.validate_batch(batch)?;
-        let cfg = &self.config;
-        for step in batch.iter_mut() {
-            let needed = step.cache.len + step.tokens.len();
-            step.cache.reserve(needed, cfg, &self.device)?;
-        }
         let mut hidden = self.embed(batch)?;
         for (layer, block) in self.blocks.iter().enumerate() {
             hidden = self.block_forward(block, layer, &hidden, batch)?;
@@ -436,7 +409,10 @@ impl Gpt2 {
         hidden + mlp
     }
 
-    /// Attention of every sequence's new tokens over its cached and new keys.
+    /// Attention of every sequence's new tokens over its cached and new keys. The arithmetic is
+    /// tiny next to the dense layers (one query row per decoding sequence), so it runs on plain
+    /// slices: as candle ops it would be ~20 small tensor ops per sequence and layer, whose
+    /// overhead dominated large batches.
     fn attention(
         &self,
         qkv: &Tensor,
@@ -444,55 +420,96 @@ impl Gpt2 {
         batch: &mut [SequenceStep<'_>],
     ) -> candle_core::Result<Tensor> {
         let cfg = &self.config;
-        let (heads, head_dim) = (cfg.n_head, cfg.head_dim());
+        let c = cfg.n_embd;
+        let rows = qkv.dim(0)?;
+        let qkv = qkv.flatten_all()?.to_vec1::<f32>()?;
         let scale = if cfg.scale_attn_weights {
-            1.0 / (head_dim as f64).sqrt()
+            1.0 / (cfg.head_dim() as f32).sqrt()
         } else {
             1.0
         };
-        let mut outputs = Vec::with_capacity(batch.len());
-        let mut offset = 0;
+        let mut out = vec![0f32; rows * c];
+        let mut row = 0;
         for step in batch.iter_mut() {
-            let n = step.tokens.len();
             let past = step.cache.len;
-            // [n, 3, heads, head_dim] -> three [heads, n, head_dim]
-            let split = qkv.narrow(0, offset, n)?.reshape((n, 3, heads, head_dim))?;
-            offset += n;
-            let part = |i: usize| split.i((.., i))?.transpose(0, 1)?.contiguous();
-            let (q, k, v) = (part(0)?, part(1)?, part(2)?);
-            let cache = &step.cache.layers[layer];
-            cache.keys.slice_set(&k, 1, past)?;
-            cache.values.slice_set(&v, 1, past)?;
-            let total = past + n;
-            let keys = cache.keys.narrow(1, 0, total)?;
-            let values = cache.values.narrow(1, 0, total)?;
-            let mut scores = (q.matmul(&keys.t()?)? * scale)?;
-            if n > 1 {
-                scores = scores.broadcast_add(&causal_mask(n, past, &self.device)?)?;
+            let cache = &mut step.cache.layers[layer];
+            cache.keys.truncate(past * c);
+            cache.values.truncate(past * c);
+            for r in row..row + step.tokens.len() {
+                let base = r * 3 * c;
+                cache.keys.extend_from_slice(&qkv[base + c..base + 2 * c]);
+                cache
+                    .values
+                    .extend_from_slice(&qkv[base + 2 * c..base + 3 * c]);
             }
-            let probs = candle_nn::ops::softmax_last_dim(&scores)?;
-            let out = probs.matmul(&values)?.transpose(0, 1)?;
-            outputs.push(out.reshape((n, heads * head_dim))?);
+            for i in 0..step.tokens.len() {
+                let r = row + i;
+                let query = &qkv[r * 3 * c..r * 3 * c + c];
+                attend(
+                    cfg,
+                    query,
+                    cache,
+                    past + i + 1,
+                    scale,
+                    &mut out[r * c..(r + 1) * c],
+                );
+            }
+            row += step.tokens.len();
         }
-        Tensor::cat(&outputs, 0)
+        Tensor::from_vec(out, (rows, c), &self.device)
     }
 }
 
-/// `[n, past + n]` additive mask letting new token i see the cache and new tokens 0..=i.
-fn causal_mask(n: usize, past: usize, device: &Device) -> candle_core::Result<Tensor> {
-    let total = past + n;
-    let mask: Vec<f32> = (0..n)
-        .flat_map(|i| {
-            (0..total).map(move |j| {
-                if j <= past + i {
-                    0.0
-                } else {
-                    f32::NEG_INFINITY
-                }
-            })
-        })
-        .collect();
-    Tensor::from_vec(mask, (n, total), device)
+/// Softmax attention of one query row (all heads) over the first `visible` cached positions.
+fn attend(
+    cfg: &Config,
+    query: &[f32],
+    cache: &LayerCache,
+    visible: usize,
+    scale: f32,
+    out: &mut [f32],
+) {
+    let (c, d) = (cfg.n_embd, cfg.head_dim());
+    let mut scores = vec![0f32; visible];
+    for h in 0..cfg.n_head {
+        let q = &query[h * d..(h + 1) * d];
+        let mut max = f32::NEG_INFINITY;
+        for (t, score) in scores.iter_mut().enumerate() {
+            let k = &cache.keys[t * c + h * d..t * c + (h + 1) * d];
+            *score = dot(q, k) * scale;
+            max = max.max(*score);
+        }
+        let mut total = 0.0;
+        for score in scores.iter_mut() {
+            *score = (*score - max).exp();
+            total += *score;
+        }
+        let o = &mut out[h * d..(h + 1) * d];
+        for (t, &p) in scores.iter().enumerate() {
+            let v = &cache.values[t * c + h * d..t * c + (h + 1) * d];
+            let w = p / total;
+            for (acc, &x) in o.iter_mut().zip(v) {
+                *acc += w * x;
+            }
+        }
+    }
+}
+
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    // Eight partial sums let the compiler vectorise without reassociating one long chain.
+    let mut acc = [0f32; 8];
+    let chunks = a.len() / 8 * 8;
+    for (ca, cb) in a[..chunks].chunks_exact(8).zip(b[..chunks].chunks_exact(8)) {
+        for j in 0..8 {
+            acc[j] += ca[j] * cb[j];
+        }
+    }
+    let tail: f32 = a[chunks..]
+        .iter()
+        .zip(&b[chunks..])
+        .map(|(x, y)| x * y)
+        .sum();
+    acc.iter().sum::<f32>() + tail
 }
 
 /// Loads an HF GPT-2 directory (`config.json` + `model.safetensors`).
