@@ -85,11 +85,15 @@ fn describe_metrics() {
 pub struct ServeOptions {
     pub http_addr: SocketAddr,
     pub body_limit: usize,
+    /// After SIGTERM, how long the server keeps answering (503 to new work, readiness failing)
+    /// before it stops accepting connections, so that load balancers notice first.
+    pub drain_delay: Duration,
     pub shutdown_grace: Duration,
 }
 
-/// Serves until SIGTERM or Ctrl-C, then drains: readiness fails at once, new requests get 503,
-/// running ones may finish within the grace period.
+/// Serves until SIGTERM or Ctrl-C, then drains: readiness fails at once, new requests get 503;
+/// after the drain delay no new connections are accepted and running requests may finish within
+/// the grace period.
 pub async fn serve(
     engine: Engine,
     metrics: Option<PrometheusHandle>,
@@ -116,6 +120,7 @@ pub async fn serve(
     shutdown_signal().await;
     tracing::info!("shutting down: draining");
     engine.drain();
+    tokio::time::sleep(options.drain_delay).await;
     let _ = stop_tx.send(true);
     match tokio::time::timeout(options.shutdown_grace, server).await {
         Ok(result) => result??,

@@ -40,6 +40,9 @@ pub struct ServeArgs {
     /// Largest accepted request body in bytes (then 413).
     #[arg(long, default_value_t = 4 * 1024 * 1024, env = "MOTIONGLOT_BODY_LIMIT")]
     body_limit: usize,
+    /// After SIGTERM, keep answering (503 for new work) this long before closing the listener.
+    #[arg(long, default_value_t = 0, env = "MOTIONGLOT_DRAIN_DELAY_MS")]
+    drain_delay_ms: u64,
     /// How long running requests may finish after SIGTERM, in seconds.
     #[arg(long, default_value_t = 20, env = "MOTIONGLOT_SHUTDOWN_GRACE_S")]
     shutdown_grace_s: u64,
@@ -70,6 +73,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         ServeOptions {
             http_addr: args.http_addr,
             body_limit: args.body_limit,
+            drain_delay: Duration::from_millis(args.drain_delay_ms),
             shutdown_grace: Duration::from_secs(args.shutdown_grace_s),
         },
     ))

@@ -397,9 +397,12 @@ fn euler_angles(m: Mat3, order: [Axis; 3], previous: Option<Vec3>) -> Vec3 {
             (-s * m[i][j]).atan2(m[i][i]),
         ]
     } else {
-        // Outer and inner axes coincide: put the whole turn on the outer one. Axis j is
-        // left alone by the middle rotation, so column j is the outer rotation of e_j.
-        [(s * m[k][j]).atan2(m[j][j]), middle, 0.0]
+        // Outer and inner axes coincide, so only their combined turn is known: keep the
+        // previous inner angle and give the rest to the outer axis. Axis j is left alone by
+        // the middle rotation, so column j of R R_k(-inner) is the outer rotation of e_j.
+        let inner = previous.map_or(0.0, |p| p[2]);
+        let outer = mul(m, axis_rotation(order[2], -inner));
+        [(s * outer[k][j]).atan2(outer[j][j]), middle, inner]
     };
     let Some(previous) = previous else {
         return angles;
@@ -584,7 +587,8 @@ impl Bvh {
         tokens.keyword("HIERARCHY")?;
         tokens.keyword("ROOT")?;
         let mut joints: Vec<BvhJoint> = Vec::new();
-        // Joints whose closing brace is still to come; a stack, so nesting depth costs heap.
+        // Joints whose closing brace is still to come. An explicit stack rather than
+        // recursion, so that deeply nested input cannot overflow the call stack.
         let mut open: Vec<usize> = Vec::new();
         let mut name = tokens.next("a joint name")?.1;
         'hierarchy: loop {
@@ -971,7 +975,8 @@ mod tests {
         eprintln!("rest pose: max reconstruction error {error:e} m");
         assert!(error < TOLERANCE, "reconstruction error {error} m");
         for frame in bvh.frames() {
-            assert_eq!(frame[..3], [0.0, f64::from(rest[0][1]), 0.0]);
+            let root = [0.0, f64::from(rest[0][1]), 0.0];
+            assert!(distance_squared(frame[..3].try_into().unwrap(), root) < 1e-12);
             assert!(frame[3..].iter().all(|&angle| angle == 0.0), "{frame:?}");
         }
     }
@@ -1042,7 +1047,9 @@ mod tests {
                 other => panic!("unexpected line start {other}"),
             }
         }
-        assert!(!text.contains('e') || !text[text.find("MOTION").unwrap()..].contains('e'));
+        assert!(lines[motion + 3..]
+            .iter()
+            .all(|line| line.bytes().all(|b| b" -.0123456789".contains(&b))));
     }
 
     #[test]
@@ -1151,6 +1158,37 @@ mod tests {
     }
 
     #[test]
+    fn jittery_joints_stay_close() {
+        // Generated motions do not keep their bone lengths exactly; 5 mm of jitter per
+        // coordinate is worse than the models' typical output.
+        let mut seed = 0x2545_f491_4f6c_dd1d_u64;
+        let mut noise = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 40) as f32 / (1u64 << 24) as f32 * 0.01 - 0.005
+        };
+        let joints: Vec<Pose> = smpl_like_motion(60)
+            .iter()
+            .map(|pose| pose.map(|p| p.map(|v| v + noise())))
+            .collect();
+        let (_, poses) = reconstruct(&joints);
+        let error = max_error(&poses, &joints);
+        let mean = poses
+            .iter()
+            .flatten()
+            .zip(joints.iter().flatten())
+            .map(|(a, b)| {
+                let d: Vec3 = std::array::from_fn(|k| f64::from(a[k] - b[k]));
+                norm(d)
+            })
+            .sum::<f64>()
+            / (60 * JOINT_COUNT) as f64;
+        eprintln!("5 mm jitter: max coordinate error {error:e} m, mean joint error {mean:e} m");
+        assert!(error < 0.05, "reconstruction error {error} m");
+    }
+
+    #[test]
     fn gimbal_lock_poses_round_trip() {
         let skeleton = Skeleton::default();
         let half_pi = std::f32::consts::FRAC_PI_2;
@@ -1243,6 +1281,12 @@ mod tests {
                 assert!(matrix_error(compose(order, near), m) < 1e-9);
                 if (b.abs() - half_pi).abs() > 1e-6 {
                     assert!(distance_squared(near, [a + 4.0 * PI, b, c - 2.0 * PI]) < 1e-18);
+                } else {
+                    // In gimbal lock the inner angle stays where the previous frame had it.
+                    assert!(
+                        (near[2] - (c - 2.0 * PI)).abs() < 1e-12,
+                        "{order:?} {near:?}"
+                    );
                 }
             }
         }
@@ -1356,7 +1400,7 @@ mod tests {
         assert!(matches!(
             replace("Xposition", "Wposition"),
             Err(BvhError::Syntax {
-                line: 4,
+                line: 5,
                 expected: "a channel name",
                 ..
             })

@@ -1,0 +1,658 @@
+//! The HTTP service, tested as clients use it: a real `motionglot serve` on a loopback port with
+//! a random tiny bundle.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use futures_util::StreamExt;
+use serde_json::{json, Value};
+
+fn tiny_bundle() -> PathBuf {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    let dir = DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("tiny");
+        let status = Command::new(env!("CARGO_BIN_EXE_motionglot"))
+            .args(["bundle", "init", "--random", "--preset", "tiny", "--out"])
+            .arg(&out)
+            .stdout(Stdio::null())
+            .status()
+            .unwrap();
+        assert!(status.success());
+        dir
+    });
+    dir.path().join("tiny")
+}
+
+struct Server {
+    child: Child,
+    base: String,
+}
+
+impl Server {
+    fn start(extra: &[&str]) -> Self {
+        Self::start_with(&tiny_bundle(), extra)
+    }
+
+    fn start_with(bundle: &Path, extra: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_motionglot"))
+            .args(["serve", "--http-addr", "127.0.0.1:0", "--bundle"])
+            .arg(bundle)
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let announced: Value =
+            serde_json::from_str(&line).expect("the server announces its address");
+        let base = format!("http://{}", announced["http"].as_str().unwrap());
+        Self { child, base }
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    async fn post(&self, path: &str, body: Value) -> (u16, Value) {
+        let response = client()
+            .post(self.url(path))
+            .json(&body)
+            .send()
+            .await
+            .unwrap();
+        let status = response.status().as_u16();
+        (status, response.json().await.unwrap_or(Value::Null))
+    }
+
+    async fn get(&self, path: &str) -> (u16, String) {
+        let response = client().get(self.url(path)).send().await.unwrap();
+        (response.status().as_u16(), response.text().await.unwrap())
+    }
+
+    async fn metric(&self, line_prefix: &str) -> f64 {
+        let (_, text) = self.get("/metrics").await;
+        text.lines()
+            .find(|l| l.starts_with(line_prefix))
+            .and_then(|l| l.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0.0)
+    }
+
+    fn terminate(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn client() -> reqwest::Client {
+    static CLIENT: OnceLock<reqwest::Client> = OnceLock::new();
+    CLIENT.get_or_init(reqwest::Client::new).clone()
+}
+
+fn assert_error(status: u16, body: &Value, expected_status: u16, code: &str) {
+    assert_eq!(status, expected_status, "{body}");
+    assert_eq!(body["error"]["code"], code, "{body}");
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .is_some_and(|m| !m.is_empty()),
+        "{body}"
+    );
+}
+
+/// Parses a server-sent event stream into (event, data) pairs.
+async fn read_sse(response: reqwest::Response) -> Vec<(String, Value)> {
+    let text = response.text().await.unwrap();
+    text.split("\n\n")
+        .filter_map(|block| {
+            let mut event = None;
+            let mut data = String::new();
+            for line in block.lines() {
+                if let Some(e) = line.strip_prefix("event: ") {
+                    event = Some(e.to_string());
+                } else if let Some(d) = line.strip_prefix("data: ") {
+                    data.push_str(d);
+                }
+            }
+            Some((event?, serde_json::from_str(&data).ok()?))
+        })
+        .collect()
+}
+
+#[tokio::test]
+async fn every_endpoint_answers() {
+    let server = Server::start(&[]);
+    let (s, robot) = server
+        .post(
+            "/v1/robot/motion",
+            json!({"text": "walk forward", "options": {"n": 2, "seed": 11}}),
+        )
+        .await;
+    assert_eq!(s, 200, "{robot}");
+    assert_eq!(robot["seed"], 11);
+    let samples = robot["samples"].as_array().unwrap();
+    assert_eq!(samples.len(), 2);
+    for sample in samples {
+        let frames = sample["velocities"].as_array().unwrap().len();
+        assert_eq!(frames, 4 * sample["tokens"].as_array().unwrap().len());
+        assert_eq!(sample["path"].as_array().unwrap().len(), frames);
+        assert_eq!(sample["fps"], 20.0);
+    }
+    let (s, forced) = server
+        .post(
+            "/v1/robot/motion",
+            json!({"text": "run", "gait": "gallop", "options": {"max_tokens": 8}}),
+        )
+        .await;
+    assert_eq!(s, 200);
+    assert_eq!(forced["samples"][0]["gait"], "gallop");
+
+    let (s, goal) = server
+        .post(
+            "/v1/robot/goal",
+            json!({"goal": {"x": 2.0, "y": -1.0}, "options": {"seed": 1}}),
+        )
+        .await;
+    assert_eq!(s, 200, "{goal}");
+    let outcome = &goal["samples"][0]["goal"];
+    assert_eq!(outcome["cell"], 12 * 28 + 18);
+    assert!(outcome["reached"].is_boolean());
+    let (s, _) = server.post("/v1/robot/goal", json!({"cell": 400})).await;
+    assert_eq!(s, 200);
+
+    let (s, human) = server.post("/v1/human/motion", json!({"text": "a person waves", "include_features": true, "options": {"max_tokens": 12}})).await;
+    assert_eq!(s, 200, "{human}");
+    let h = &human["samples"][0];
+    let joints = h["joints"].as_array().unwrap();
+    assert_eq!(joints.len(), 4 * h["tokens"].as_array().unwrap().len());
+    assert_eq!(joints[0].as_array().unwrap().len(), 22);
+    assert_eq!(h["features"][0].as_array().unwrap().len(), 263);
+
+    let (s, answer) = server
+        .post(
+            "/v1/human/answer",
+            json!({"question": "How would someone greet a friend?", "options": {"max_tokens": 10}}),
+        )
+        .await;
+    assert_eq!(s, 200, "{answer}");
+    assert_eq!(answer["task"], "answer");
+
+    let bvh = client()
+        .post(server.url("/v1/human/motion"))
+        .json(&json!({"text": "a person jumps", "format": "bvh", "options": {"max_tokens": 10}}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(bvh.status().as_u16(), 200);
+    assert_eq!(bvh.headers()["content-type"], "application/x-bvh");
+    let text = bvh.text().await.unwrap();
+    assert!(
+        text.starts_with("HIERARCHY")
+            && text.contains("MOTION")
+            && text.contains("Frame Time: 0.05"),
+        "{}",
+        &text[..200.min(text.len())]
+    );
+
+    let rest_pose: Vec<Vec<[f32; 3]>> = (0..16)
+        .map(|t| {
+            (0..22)
+                .map(|j| {
+                    [
+                        0.1 * (j % 3) as f32 - 0.1,
+                        0.05 * j as f32,
+                        0.01 * t as f32 + 0.02 * (j % 2) as f32,
+                    ]
+                })
+                .collect()
+        })
+        .collect();
+    // A hand-made skeleton: hips and shoulders set across, so it has a facing direction.
+    let mut joints = rest_pose;
+    for frame in &mut joints {
+        frame[1] = [0.1, 0.9, 0.0];
+        frame[2] = [-0.1, 0.9, 0.0];
+        frame[16] = [0.2, 1.4, 0.0];
+        frame[17] = [-0.2, 1.4, 0.0];
+    }
+    let (s, caption) = server
+        .post("/v1/human/caption", json!({"joints": joints}))
+        .await;
+    assert_eq!(s, 200, "{caption}");
+    assert!(caption["samples"][0]["text"].is_string());
+    assert_eq!(caption["input_tokens"].as_array().unwrap().len(), 3);
+    let (s, _) = server
+        .post(
+            "/v1/human/caption",
+            json!({"features": vec![vec![0.0; 263]; 8]}),
+        )
+        .await;
+    assert_eq!(s, 200);
+    let (s, _) = server
+        .post("/v1/human/caption", json!({"tokens": [1, 2, 3]}))
+        .await;
+    assert_eq!(s, 200);
+    let (s, caption) = server
+        .post(
+            "/v1/robot/caption",
+            json!({"velocities": vec![[0.5, 0.0, 0.1]; 20]}),
+        )
+        .await;
+    assert_eq!(s, 200, "{caption}");
+    assert_eq!(caption["input_tokens"].as_array().unwrap().len(), 5);
+    let (s, _) = server
+        .post("/v1/robot/caption", json!({"tokens": [4, 5]}))
+        .await;
+    assert_eq!(s, 200);
+
+    let (s, models) = server.get("/v1/models").await;
+    assert_eq!(s, 200);
+    let models: Value = serde_json::from_str(&models).unwrap();
+    assert_eq!(models["vocab_size"], 51694);
+    assert_eq!(models["goal_grid"]["cells"], 784);
+    assert_eq!(server.get("/health/live").await.0, 200);
+    let (s, ready) = server.get("/health/ready").await;
+    assert_eq!(s, 200, "{ready}");
+    let (s, spec) = server.get("/openapi.json").await;
+    assert_eq!(s, 200);
+    let spec: Value = serde_json::from_str(&spec).unwrap();
+    assert!(spec["paths"]["/v1/robot/motion"].is_object());
+    let (s, metrics) = server.get("/metrics").await;
+    assert_eq!(s, 200);
+    for name in [
+        "motionglot_requests_total{task=\"robot\",outcome=\"success\"}",
+        "motionglot_queue_size",
+        "motionglot_batch_size",
+        "motionglot_queue_duration_seconds",
+        "motionglot_inference_duration_seconds",
+        "motionglot_request_duration_seconds",
+        "motionglot_time_to_first_token_seconds",
+    ] {
+        assert!(metrics.contains(name), "missing {name}");
+    }
+    assert_eq!(server.get("/nope").await.0, 404);
+}
+
+#[tokio::test]
+async fn invalid_requests_get_clear_errors() {
+    let server = Server::start(&["--body-limit", "65536"]);
+    let raw = |body: &'static str| {
+        let server = &server;
+        async move {
+            let r = client()
+                .post(server.url("/v1/robot/motion"))
+                .header("content-type", "application/json")
+                .body(body)
+                .send()
+                .await
+                .unwrap();
+            (r.status().as_u16(), r.json::<Value>().await.unwrap())
+        }
+    };
+    let (s, b) = raw("{\"text\": ").await;
+    assert_error(s, &b, 400, "malformed_json");
+    let (s, b) = raw("{\"text\": NaN}").await;
+    assert_error(s, &b, 400, "malformed_json");
+    let r = client()
+        .post(server.url("/v1/robot/motion"))
+        .body("{}")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 415);
+    let big = json!({"text": "x".repeat(70_000)});
+    let (s, b) = server.post("/v1/robot/motion", big).await;
+    assert_error(s, &b, 413, "payload_too_large");
+
+    let cases = [
+        ("/v1/robot/motion", json!({"text": "   "}), "empty"),
+        (
+            "/v1/robot/motion",
+            json!({"text": "x".repeat(1001)}),
+            "at most 1000",
+        ),
+        (
+            "/v1/robot/motion",
+            json!({"text": "go", "gait": "hop"}),
+            "unknown gait",
+        ),
+        (
+            "/v1/robot/motion",
+            json!({"text": "go", "options": {"n": 33}}),
+            "n must be",
+        ),
+        (
+            "/v1/robot/motion",
+            json!({"text": "go", "options": {"n": 0}}),
+            "n must be",
+        ),
+        (
+            "/v1/robot/motion",
+            json!({"text": "go", "options": {"max_tokens": 5000}}),
+            "max_new_tokens",
+        ),
+        (
+            "/v1/robot/motion",
+            json!({"text": "go", "options": {"sampling": {"temperature": 0}}}),
+            "temperature",
+        ),
+        (
+            "/v1/robot/motion",
+            json!({"text": "go", "options": {"sampling": {"top_p": 2}}}),
+            "top_p",
+        ),
+        (
+            "/v1/robot/motion",
+            json!({"text": "go", "speed": 3}),
+            "unknown field",
+        ),
+        ("/v1/robot/motion", json!({}), "text"),
+        (
+            "/v1/robot/goal",
+            json!({"goal": {"x": 7.5, "y": 0}}),
+            "outside",
+        ),
+        ("/v1/robot/goal", json!({"cell": 784}), "outside"),
+        (
+            "/v1/robot/goal",
+            json!({"goal": {"x": 1, "y": 0}, "cell": 3}),
+            "exactly one",
+        ),
+        (
+            "/v1/human/motion",
+            json!({"text": "wave", "format": "gif"}),
+            "format",
+        ),
+        (
+            "/v1/human/motion",
+            json!({"text": "wave", "format": "bvh", "stream": true}),
+            "bvh",
+        ),
+        ("/v1/human/caption", json!({"joints": [[[0, 0, 0]]]}), "22"),
+        ("/v1/human/caption", json!({"joints": [[[0, 0]]]}), "joints"),
+        (
+            "/v1/human/caption",
+            json!({"features": [[0.0, 1.0]]}),
+            "263",
+        ),
+        (
+            "/v1/human/caption",
+            json!({"tokens": [512]}),
+            "out of range",
+        ),
+        ("/v1/human/caption", json!({"tokens": []}), "empty"),
+        ("/v1/human/caption", json!({}), "exactly one"),
+        (
+            "/v1/robot/caption",
+            json!({"velocities": [[0.1, 0.0, 0.0]]}),
+            "at least 4 frames",
+        ),
+        (
+            "/v1/robot/caption",
+            json!({"tokens": [128]}),
+            "out of range",
+        ),
+    ];
+    for (path, body, needle) in cases {
+        let (s, b) = server.post(path, body.clone()).await;
+        assert_error(s, &b, 422, "invalid_request");
+        let message = b["error"]["message"].as_str().unwrap();
+        assert!(message.contains(needle), "{path} {body}: {message}");
+    }
+    // Numbers too large for f32 are not finite after parsing.
+    let (s, b) = server
+        .post(
+            "/v1/robot/caption",
+            json!({"velocities": vec![[1e39, 0.0, 0.0]; 8]}),
+        )
+        .await;
+    assert!(s == 422 || s == 400, "{s} {b}");
+    // Nothing above took the service down.
+    assert_eq!(server.get("/health/ready").await.0, 200);
+}
+
+#[tokio::test]
+async fn streaming_sends_tokens_and_frames_then_the_summary() {
+    let server = Server::start(&[]);
+    let response = client()
+        .post(server.url("/v1/robot/motion"))
+        .json(
+            &json!({"text": "turn left", "stream": true, "options": {"seed": 4, "max_tokens": 40}}),
+        )
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(response.headers()["content-type"], "text/event-stream");
+    let events = read_sse(response).await;
+    let names: Vec<&str> = events.iter().map(|(e, _)| e.as_str()).collect();
+    assert_eq!(names.first(), Some(&"admitted"));
+    assert_eq!(names.last(), Some(&"done"));
+    assert!(
+        names.contains(&"tokens") && names.contains(&"chunk"),
+        "{names:?}"
+    );
+    let done = &events.last().unwrap().1;
+    let sample = &done["samples"][0];
+    let streamed: Vec<Value> = events
+        .iter()
+        .filter(|(e, _)| e == "chunk")
+        .flat_map(|(_, d)| d["chunk"]["velocities"].as_array().unwrap().clone())
+        .collect();
+    let unary = sample["velocities"].as_array().unwrap();
+    assert_eq!(streamed.len(), unary.len());
+    for (a, b) in streamed.iter().zip(unary) {
+        for k in 0..3 {
+            assert!((a[k].as_f64().unwrap() - b[k].as_f64().unwrap()).abs() < 1e-5);
+        }
+    }
+    let tokens: Vec<u64> = events
+        .iter()
+        .filter(|(e, _)| e == "tokens")
+        .flat_map(|(_, d)| {
+            d["tokens"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|t| t.as_u64().unwrap())
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    let unary_tokens: Vec<u64> = sample["tokens"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_u64().unwrap())
+        .collect();
+    assert_eq!(tokens, unary_tokens);
+
+    // The same request without streaming gives the same motion.
+    let (_, plain) = server
+        .post(
+            "/v1/robot/motion",
+            json!({"text": "turn left", "options": {"seed": 4, "max_tokens": 40}}),
+        )
+        .await;
+    assert_eq!(plain["samples"][0]["tokens"], sample["tokens"]);
+
+    let response = client()
+        .post(server.url("/v1/human/motion"))
+        .json(&json!({"text": "a person squats", "stream": true, "options": {"max_tokens": 30}}))
+        .send()
+        .await
+        .unwrap();
+    let events = read_sse(response).await;
+    let frames: usize = events
+        .iter()
+        .filter(|(e, _)| e == "chunk")
+        .map(|(_, d)| d["chunk"]["joints"].as_array().unwrap().len())
+        .sum();
+    let done = &events.last().unwrap().1;
+    assert_eq!(
+        frames,
+        done["samples"][0]["joints"].as_array().unwrap().len()
+    );
+}
+
+#[tokio::test]
+async fn results_do_not_depend_on_batching() {
+    let server = Server::start(&[]);
+    let body = |seed: u64| json!({"text": "walk backward slowly", "options": {"seed": seed, "max_tokens": 30}});
+    let (_, alone) = server.post("/v1/robot/motion", body(5)).await;
+    let mut others = Vec::new();
+    for seed in 0..6u64 {
+        let server_url = server.url("/v1/robot/motion");
+        others.push(tokio::spawn(async move {
+            let r = client()
+                .post(server_url)
+                .json(&json!({"text": "spin around", "options": {"seed": seed, "n": 3}}))
+                .send()
+                .await
+                .unwrap();
+            r.status().as_u16()
+        }));
+    }
+    let (_, batched) = server.post("/v1/robot/motion", body(5)).await;
+    for o in others {
+        assert_eq!(o.await.unwrap(), 200);
+    }
+    assert_eq!(
+        alone["samples"][0]["tokens"],
+        batched["samples"][0]["tokens"]
+    );
+    assert_eq!(
+        alone["samples"][0]["velocities"],
+        batched["samples"][0]["velocities"]
+    );
+}
+
+#[tokio::test]
+async fn a_burst_over_the_queue_gets_429_and_the_rest_succeeds() {
+    let server = Server::start(&["--max-queue", "2", "--max-batch-size", "2"]);
+    let mut requests = Vec::new();
+    for seed in 0..16u64 {
+        let url = server.url("/v1/human/motion");
+        requests.push(tokio::spawn(async move {
+            let r = client().post(url).json(&json!({"text": "a person walks in a circle", "options": {"seed": seed, "n": 2}})).send().await.unwrap();
+            let status = r.status().as_u16();
+            (status, r.json::<Value>().await.unwrap())
+        }));
+    }
+    let mut ok = 0;
+    let mut overloaded = 0;
+    for r in requests {
+        let (status, body) = r.await.unwrap();
+        match status {
+            200 => {
+                assert_eq!(body["samples"].as_array().unwrap().len(), 2);
+                ok += 1;
+            }
+            429 => {
+                assert_eq!(body["error"]["code"], "overloaded");
+                overloaded += 1;
+            }
+            other => panic!("unexpected {other}: {body}"),
+        }
+    }
+    assert!(
+        ok >= 2 && overloaded >= 1,
+        "ok {ok}, overloaded {overloaded}"
+    );
+    assert!(
+        server
+            .metric("motionglot_requests_total{task=\"human\",outcome=\"overloaded\"}")
+            .await
+            >= 1.0
+    );
+}
+
+#[tokio::test]
+async fn a_client_that_leaves_frees_its_slot() {
+    let server = Server::start(&[]);
+    let response = client()
+        .post(server.url("/v1/human/motion"))
+        .json(&json!({"text": "a person dances", "stream": true, "options": {"n": 32}}))
+        .send()
+        .await
+        .unwrap();
+    let mut body = response.bytes_stream();
+    let first = body.next().await.unwrap().unwrap();
+    assert!(String::from_utf8_lossy(&first).contains("admitted"));
+    drop(body);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let cancelled = server
+            .metric("motionglot_requests_total{task=\"human\",outcome=\"cancelled\"}")
+            .await;
+        let (_, ready) = server.get("/health/ready").await;
+        let ready: Value = serde_json::from_str(&ready).unwrap();
+        if cancelled >= 1.0 && ready["active_requests"] == 0 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "slot not freed: {ready}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(server.metric("motionglot_batch_size").await, 0.0);
+}
+
+#[tokio::test]
+async fn deadlines_give_504() {
+    let server = Server::start(&["--request-timeout-ms", "1"]);
+    let (s, b) = server
+        .post(
+            "/v1/human/motion",
+            json!({"text": "a person runs", "options": {"n": 8}}),
+        )
+        .await;
+    assert_error(s, &b, 504, "timeout");
+    assert_eq!(server.get("/health/live").await.0, 200);
+}
+
+#[tokio::test]
+async fn draining_refuses_new_work_with_503() {
+    let mut server = Server::start(&["--drain-delay-ms", "3000"]);
+    assert_eq!(server.get("/health/ready").await.0, 200);
+    server.terminate();
+    let deadline = Instant::now() + Duration::from_secs(2);
+    loop {
+        let (s, body) = server.get("/health/ready").await;
+        if s == 503 {
+            assert!(body.contains("draining"), "{body}");
+            break;
+        }
+        assert!(Instant::now() < deadline, "readiness never failed");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let (s, b) = server
+        .post("/v1/robot/motion", json!({"text": "walk"}))
+        .await;
+    assert_error(s, &b, 503, "unavailable");
+    assert_eq!(server.get("/health/live").await.0, 200);
+}
+
+#[test]
+fn openapi_command_prints_the_committed_spec() {
+    let out = Command::new(env!("CARGO_BIN_EXE_motionglot"))
+        .arg("openapi")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let committed =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("openapi.yaml"))
+            .unwrap();
+    assert_eq!(String::from_utf8(out.stdout).unwrap(), committed);
+}
