@@ -266,8 +266,8 @@ async fn run_robot(
         return Ok(sse(
             submission,
             move |f| {
-                Ok(serde_json::to_value(robot_body(f, task)?)
-                    .map_err(|e| ApiError::Internal(e.to_string()))?)
+                serde_json::to_value(robot_body(f, task)?)
+                    .map_err(|e| ApiError::Internal(e.to_string()))
             },
             seed,
         ));
@@ -342,8 +342,8 @@ async fn run_human(
         return Ok(sse(
             submission,
             move |f| {
-                Ok(serde_json::to_value(human_body(f, task)?)
-                    .map_err(|e| ApiError::Internal(e.to_string()))?)
+                serde_json::to_value(human_body(f, task)?)
+                    .map_err(|e| ApiError::Internal(e.to_string()))
             },
             seed,
         ));

@@ -14,6 +14,8 @@ use crate::model::gpt2::{Gpt2, KvCache, Outputs, SequenceStep};
 pub enum BenchCommand {
     /// Tokens per second of batched decoding (prefill excluded).
     Decode(DecodeArgs),
+    /// Load test of the HTTP service at several concurrency levels.
+    Serve(super::load::LoadArgs),
 }
 
 #[derive(Args)]
@@ -33,6 +35,7 @@ pub struct DecodeArgs {
 pub fn run(command: BenchCommand) -> anyhow::Result<()> {
     match command {
         BenchCommand::Decode(args) => decode(args),
+        BenchCommand::Serve(args) => super::load::run(args),
     }
 }
 

@@ -3,6 +3,7 @@
 
 mod bench;
 mod bundle;
+mod load;
 mod model_tools;
 mod serve;
 

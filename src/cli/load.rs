@@ -1,0 +1,241 @@
+//! `motionglot bench serve`: a bounded load test of the HTTP service. Streaming requests are
+//! used so that the time to the first token and to the first motion chunk can be measured too.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use clap::Args;
+use futures_util::StreamExt;
+use serde_json::json;
+
+use super::{parse_list, print_json};
+use crate::api::server::{serve, ServeOptions};
+use crate::engine::batcher::{Engine, EngineConfig};
+use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+
+#[derive(Args)]
+pub struct LoadArgs {
+    /// A running server; without it, one is started in-process on the bundle.
+    #[arg(long)]
+    url: Option<String>,
+    #[arg(long, default_value = DEFAULT_BUNDLE, env = "MOTIONGLOT_BUNDLE")]
+    bundle: PathBuf,
+    /// Concurrency levels, comma separated.
+    #[arg(long, default_value = "1,8,32")]
+    concurrency: String,
+    /// Requests per level (default: 4 x concurrency, at least 8).
+    #[arg(long)]
+    requests: Option<usize>,
+    /// Answer length limit of each request, in tokens.
+    #[arg(long, default_value_t = 48)]
+    max_tokens: usize,
+    #[arg(long, default_value = "walk forward, then turn left")]
+    text: String,
+    /// Give up on a level after this many seconds.
+    #[arg(long, default_value_t = 600)]
+    level_timeout_s: u64,
+}
+
+struct Timing {
+    total: Duration,
+    first_token: Option<Duration>,
+    first_chunk: Option<Duration>,
+    tokens: usize,
+}
+
+pub fn run(args: LoadArgs) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(drive(args))
+}
+
+async fn drive(args: LoadArgs) -> anyhow::Result<()> {
+    let levels: Vec<usize> = parse_list(&args.concurrency, "--concurrency")?;
+    let (base, bundle_name) = match &args.url {
+        Some(url) => (url.trim_end_matches('/').to_string(), url.clone()),
+        None => start_server(&args).await?,
+    };
+    let client = reqwest::Client::new();
+    for &concurrency in &levels {
+        if concurrency == 0 {
+            bail!("--concurrency levels must be positive");
+        }
+        let total = args.requests.unwrap_or((4 * concurrency).max(8));
+        let started = Instant::now();
+        let deadline = started + Duration::from_secs(args.level_timeout_s);
+        let next = Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let mut workers = Vec::new();
+        for _ in 0..concurrency {
+            let (client, base, next, text) = (
+                client.clone(),
+                base.clone(),
+                next.clone(),
+                args.text.clone(),
+            );
+            let max_tokens = args.max_tokens;
+            workers.push(tokio::spawn(async move {
+                let mut results = Vec::new();
+                while next.fetch_add(1, std::sync::atomic::Ordering::SeqCst) < total
+                    && Instant::now() < deadline
+                {
+                    let seed = results.len() as u64;
+                    results.push(one_request(&client, &base, &text, max_tokens, seed).await);
+                }
+                results
+            }));
+        }
+        let mut timings = Vec::new();
+        let mut errors = 0;
+        for w in workers {
+            for r in w.await? {
+                match r {
+                    Ok(t) => timings.push(t),
+                    Err(e) => {
+                        errors += 1;
+                        tracing::warn!("request failed: {e:#}");
+                    }
+                }
+            }
+        }
+        let elapsed = started.elapsed().as_secs_f64();
+        let mut latencies: Vec<f64> = timings
+            .iter()
+            .map(|t| t.total.as_secs_f64() * 1e3)
+            .collect();
+        let mut first_tokens: Vec<f64> = timings
+            .iter()
+            .filter_map(|t| t.first_token)
+            .map(|d| d.as_secs_f64() * 1e3)
+            .collect();
+        let mut first_chunks: Vec<f64> = timings
+            .iter()
+            .filter_map(|t| t.first_chunk)
+            .map(|d| d.as_secs_f64() * 1e3)
+            .collect();
+        let tokens: usize = timings.iter().map(|t| t.tokens).sum();
+        print_json(&json!({
+            "bundle": bundle_name,
+            "concurrency": concurrency,
+            "requests": timings.len(),
+            "errors": errors,
+            "requests_per_s": timings.len() as f64 / elapsed,
+            "tokens_per_s": tokens as f64 / elapsed,
+            "latency_ms": percentiles(&mut latencies),
+            "time_to_first_token_ms": percentiles(&mut first_tokens),
+            "time_to_first_chunk_ms": percentiles(&mut first_chunks),
+        }))?;
+    }
+    Ok(())
+}
+
+async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
+    let bundle = Arc::new(ModelBundle::load(&args.bundle, &candle_core::Device::Cpu)?);
+    let name = bundle.config.name.clone();
+    let engine = Engine::start(
+        bundle,
+        EngineConfig {
+            max_queue: 1024,
+            ..EngineConfig::default()
+        },
+    );
+    let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
+    let addr = listener.local_addr()?;
+    drop(listener);
+    let options = ServeOptions {
+        http_addr: addr,
+        body_limit: 1 << 20,
+        drain_delay: Duration::ZERO,
+        shutdown_grace: Duration::from_secs(1),
+    };
+    tokio::spawn(async move {
+        if let Err(e) = serve(engine, None, options).await {
+            tracing::error!("benchmark server: {e:#}");
+        }
+    });
+    let base = format!("http://{addr}");
+    let client = reqwest::Client::new();
+    for _ in 0..100 {
+        if client
+            .get(format!("{base}/health/ready"))
+            .send()
+            .await
+            .is_ok()
+        {
+            return Ok((base, name));
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    bail!("the benchmark server did not come up")
+}
+
+async fn one_request(
+    client: &reqwest::Client,
+    base: &str,
+    text: &str,
+    max_tokens: usize,
+    seed: u64,
+) -> anyhow::Result<Timing> {
+    let started = Instant::now();
+    let body =
+        json!({"text": text, "stream": true, "options": {"seed": seed, "max_tokens": max_tokens}});
+    let response = client
+        .post(format!("{base}/v1/robot/motion"))
+        .json(&body)
+        .send()
+        .await
+        .context("sending")?;
+    if !response.status().is_success() {
+        bail!(
+            "status {}: {}",
+            response.status(),
+            response.text().await.unwrap_or_default()
+        );
+    }
+    let mut stream = response.bytes_stream();
+    let mut timing = Timing {
+        total: Duration::ZERO,
+        first_token: None,
+        first_chunk: None,
+        tokens: 0,
+    };
+    let mut buffer = String::new();
+    while let Some(bytes) = stream.next().await {
+        buffer.push_str(&String::from_utf8_lossy(&bytes?));
+        while let Some(end) = buffer.find("\n\n") {
+            let event: String = buffer.drain(..end + 2).collect();
+            let name = event
+                .lines()
+                .find_map(|l| l.strip_prefix("event: "))
+                .unwrap_or("");
+            match name {
+                "tokens" => {
+                    timing.tokens += 1;
+                    timing.first_token.get_or_insert(started.elapsed());
+                }
+                "chunk" => {
+                    timing.first_chunk.get_or_insert(started.elapsed());
+                }
+                "error" => bail!("error event: {event}"),
+                "done" => {
+                    timing.total = started.elapsed();
+                    return Ok(timing);
+                }
+                _ => {}
+            }
+        }
+    }
+    bail!("the stream ended without a done event")
+}
+
+fn percentiles(values: &mut [f64]) -> serde_json::Value {
+    if values.is_empty() {
+        return serde_json::Value::Null;
+    }
+    values.sort_by(f64::total_cmp);
+    let at = |p: f64| values[((values.len() - 1) as f64 * p).round() as usize];
+    json!({ "p50": at(0.5), "p90": at(0.9), "p99": at(0.99) })
+}
