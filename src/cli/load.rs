@@ -33,6 +33,10 @@ pub struct LoadArgs {
     max_tokens: usize,
     #[arg(long, default_value = "walk forward, then turn left")]
     text: String,
+    /// Streaming requests (server-sent events): also measures the time to the first token and
+    /// to the first motion chunk.
+    #[arg(long)]
+    stream: bool,
     /// Give up on a level after this many seconds.
     #[arg(long, default_value_t = 600)]
     level_timeout_s: u64,
@@ -76,14 +80,15 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
                 next.clone(),
                 args.text.clone(),
             );
-            let max_tokens = args.max_tokens;
+            let (max_tokens, stream) = (args.max_tokens, args.stream);
             workers.push(tokio::spawn(async move {
                 let mut results = Vec::new();
                 while next.fetch_add(1, std::sync::atomic::Ordering::SeqCst) < total
                     && Instant::now() < deadline
                 {
                     let seed = results.len() as u64;
-                    results.push(one_request(&client, &base, &text, max_tokens, seed).await);
+                    results
+                        .push(one_request(&client, &base, &text, max_tokens, seed, stream).await);
                 }
                 results
             }));
@@ -178,10 +183,10 @@ async fn one_request(
     text: &str,
     max_tokens: usize,
     seed: u64,
+    stream: bool,
 ) -> anyhow::Result<Timing> {
     let started = Instant::now();
-    let body =
-        json!({"text": text, "stream": true, "options": {"seed": seed, "max_tokens": max_tokens}});
+    let body = json!({"text": text, "stream": stream, "options": {"seed": seed, "max_tokens": max_tokens}});
     let response = client
         .post(format!("{base}/v1/robot/motion"))
         .json(&body)
@@ -194,6 +199,16 @@ async fn one_request(
             response.status(),
             response.text().await.unwrap_or_default()
         );
+    }
+    if !stream {
+        let body: serde_json::Value = response.json().await?;
+        let tokens = body["stats"]["generated_tokens"].as_u64().unwrap_or(0) as usize;
+        return Ok(Timing {
+            total: started.elapsed(),
+            first_token: None,
+            first_chunk: None,
+            tokens,
+        });
     }
     let mut stream = response.bytes_stream();
     let mut timing = Timing {

@@ -34,6 +34,10 @@ pub struct ServeArgs {
     /// Longest total time of a request, in milliseconds (then 504).
     #[arg(long, default_value_t = 120_000, env = "MOTIONGLOT_REQUEST_TIMEOUT_MS")]
     request_timeout_ms: u64,
+    /// Streaming requests decode motion every this many tokens (each decode recomputes the
+    /// VQ-VAE decoder's receptive field, ~45 tokens, so 1 is the lowest latency and the most work).
+    #[arg(long, default_value_t = 4, env = "MOTIONGLOT_STREAM_DECODE_INTERVAL")]
+    stream_decode_interval: usize,
     /// Threads for the model's matrix work (default: all cores).
     #[arg(long, env = "MOTIONGLOT_THREADS")]
     threads: Option<usize>,
@@ -60,6 +64,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         max_batch_tokens: args.max_batch_tokens.max(1),
         max_queue_wait: Duration::from_millis(args.max_queue_wait_ms),
         max_request_time: Duration::from_millis(args.request_timeout_ms),
+        stream_decode_interval: args.stream_decode_interval.max(1),
     };
     let metrics = install_metrics()?;
     let engine = Engine::start(bundle, config);

@@ -37,6 +37,8 @@ pub struct EngineConfig {
     pub max_queue_wait: Duration,
     /// Longest a request may take from submission to its last sample.
     pub max_request_time: Duration,
+    /// Streaming requests decode their motion every this many codes (see [`SampleStream`]).
+    pub stream_decode_interval: usize,
 }
 
 impl Default for EngineConfig {
@@ -47,6 +49,7 @@ impl Default for EngineConfig {
             max_batch_tokens: 32 * 256,
             max_queue_wait: Duration::from_secs(30),
             max_request_time: Duration::from_secs(120),
+            stream_decode_interval: 4,
         }
     }
 }
@@ -347,7 +350,11 @@ impl Worker {
                 .iter()
                 .map(|s| {
                     if q.stream {
-                        SampleStream::new(&self.bundle, s.task.output())
+                        SampleStream::new(
+                            &self.bundle,
+                            s.task.output(),
+                            self.config.stream_decode_interval,
+                        )
                     } else {
                         None
                     }

@@ -47,8 +47,12 @@ enum Embodiment {
     },
 }
 
+/// Each windowed decode recomputes the decoder's whole receptive field (about 45 tokens for
+/// T2M-GPT shapes) to release a few frames, so codes are decoded `interval` at a time.
 pub struct SampleStream {
     decoder: Option<StreamingDecoder>,
+    pending: Vec<u32>,
+    interval: usize,
     embodiment: Embodiment,
     frames_sent: usize,
     fps: f32,
@@ -56,7 +60,7 @@ pub struct SampleStream {
 
 impl SampleStream {
     /// A stream for a motion task; None for a text task.
-    pub fn new(bundle: &ModelBundle, kind: OutputKind) -> Option<Self> {
+    pub fn new(bundle: &ModelBundle, kind: OutputKind, interval: usize) -> Option<Self> {
         let (tokenizer, embodiment) = match kind {
             OutputKind::RobotMotion => (
                 &bundle.robot,
@@ -74,34 +78,41 @@ impl SampleStream {
         };
         Some(Self {
             decoder: Some(StreamingDecoder::new(tokenizer.vqvae.clone())),
+            pending: Vec::new(),
+            interval: interval.max(1),
             embodiment,
             frames_sent: 0,
             fps: bundle.config.motion.fps,
         })
     }
 
-    /// Adds one motion code; returns the frames that became final.
+    /// Adds one motion code; returns the frames that became final, once `interval` codes wait.
     pub fn push(
         &mut self,
         bundle: &ModelBundle,
         code: u32,
     ) -> Result<Option<MotionChunk>, GenerateError> {
+        self.pending.push(code);
+        if self.pending.len() < self.interval {
+            return Ok(None);
+        }
         let Some(decoder) = self.decoder.as_mut() else {
             return Ok(None);
         };
-        let frames = decoder.push(&[code])?;
+        let frames = decoder.push(&std::mem::take(&mut self.pending))?;
         self.convert(bundle, frames)
     }
 
     /// The motion ended: returns the remaining frames.
     pub fn finish(&mut self, bundle: &ModelBundle) -> Result<Option<MotionChunk>, GenerateError> {
-        let Some(decoder) = self.decoder.take() else {
+        let Some(mut decoder) = self.decoder.take() else {
             return Ok(None);
         };
+        let released = decoder.push(&std::mem::take(&mut self.pending))?;
         if decoder.codes_pushed() == 0 {
             return Ok(None);
         }
-        let frames = decoder.finish()?;
+        let frames = candle_core::Tensor::cat(&[released, decoder.finish()?], 0)?;
         self.convert(bundle, frames)
     }
 
