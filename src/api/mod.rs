@@ -5,3 +5,4 @@ pub mod openapi;
 pub mod rest;
 pub mod server;
 pub mod types;
+pub mod validate;

@@ -18,17 +18,10 @@ use tokio_stream::wrappers::UnboundedReceiverStream;
 
 use super::error::{ApiError, ErrorBody, ErrorResponses};
 use super::types::*;
-use crate::engine::batcher::{record_outcome, Engine, EngineEvent, Job, RequestStats, Submission};
-use crate::engine::generate::{
-    motion_to_input, GenerationRequest, MotionInput, Sample, MAX_SAMPLES,
-};
-use crate::engine::sampling::SamplingParams;
-use crate::model::template::{Gait, Task, TaskInput};
-use crate::motion::human::Pose;
-use crate::motion::robot::BodyVelocity;
-
-/// Longest text (characters) accepted in a prompt.
-pub const MAX_TEXT_CHARS: usize = 1000;
+use super::validate::*;
+use crate::engine::batcher::{Engine, EngineEvent, Job, Submission};
+use crate::engine::generate::{GenerationRequest, Sample, MAX_SAMPLES};
+use crate::model::template::{Task, TaskInput};
 
 #[derive(Clone)]
 pub struct AppState {
@@ -53,115 +46,6 @@ impl<T: serde::de::DeserializeOwned> FromRequest<Arc<AppState>> for ValidJson<T>
 
 fn reject(rejection: JsonRejection, limit: usize) -> ApiError {
     ApiError::from_rejection(rejection, limit)
-}
-
-fn invalid(message: impl Into<String>) -> ApiError {
-    ApiError::Invalid(message.into())
-}
-
-fn check_text(field: &str, text: &str) -> Result<String, ApiError> {
-    let trimmed = text.trim();
-    if trimmed.is_empty() {
-        return Err(invalid(format!("{field} must not be empty")));
-    }
-    let chars = trimmed.chars().count();
-    if chars > MAX_TEXT_CHARS {
-        return Err(invalid(format!(
-            "{field} has {chars} characters, at most {MAX_TEXT_CHARS} are accepted"
-        )));
-    }
-    Ok(trimmed.to_string())
-}
-
-fn check_finite(field: &str, values: impl IntoIterator<Item = f32>) -> Result<(), ApiError> {
-    match values.into_iter().position(|v| !v.is_finite()) {
-        Some(i) => Err(invalid(format!(
-            "{field}: value {i} is not a finite number"
-        ))),
-        None => Ok(()),
-    }
-}
-
-fn sampling(options: &GenerationOptions) -> Result<SamplingParams, ApiError> {
-    let d = SamplingParams::default();
-    let s = &options.sampling;
-    let params = SamplingParams {
-        temperature: s.temperature.unwrap_or(d.temperature),
-        top_k: match s.top_k {
-            Some(0) => None,
-            Some(k) => Some(k),
-            None => d.top_k,
-        },
-        top_p: s.top_p.unwrap_or(d.top_p),
-        greedy: s.greedy,
-    };
-    params.validate().map_err(|e| invalid(e.to_string()))?;
-    Ok(params)
-}
-
-fn request(
-    task: Task,
-    input: TaskInput,
-    gait: Option<Gait>,
-    options: &GenerationOptions,
-) -> Result<GenerationRequest, ApiError> {
-    let samples = options.n.unwrap_or(1);
-    if samples == 0 || samples > MAX_SAMPLES {
-        return Err(invalid(format!(
-            "n must be between 1 and {MAX_SAMPLES}, got {samples}"
-        )));
-    }
-    Ok(GenerationRequest {
-        task,
-        input,
-        gait,
-        sampling: sampling(options)?,
-        seed: options.seed.unwrap_or_else(rand::random),
-        samples,
-        max_new_tokens: options.max_tokens,
-    })
-}
-
-fn parse_gait(gait: &Option<String>) -> Result<Option<Gait>, ApiError> {
-    gait.as_deref()
-        .map(|g| g.parse::<Gait>().map_err(|e| invalid(e.to_string())))
-        .transpose()
-}
-
-/// What a finished request answers with.
-struct Finished {
-    id: u64,
-    seed: u64,
-    samples: Vec<Sample>,
-    stats: RequestStats,
-}
-
-/// Waits for the engine's verdict. Dropping this future (the client went away) drops the
-/// submission, which cancels the request at the next decode step.
-async fn wait(mut submission: Submission, seed: u64) -> Result<Finished, ApiError> {
-    while let Some(event) = submission.events.recv().await {
-        match event {
-            EngineEvent::Finished { samples, stats } => {
-                return Ok(Finished {
-                    id: submission.id,
-                    seed,
-                    samples,
-                    stats,
-                });
-            }
-            EngineEvent::Failed(e) => return Err(e.into()),
-            _ => {}
-        }
-    }
-    Err(ApiError::Internal("the engine dropped the request".into()))
-}
-
-fn submit(state: &AppState, task: Task, job: Job) -> Result<Submission, ApiError> {
-    state.engine.submit(job).map_err(|e| {
-        let error = ApiError::from(e);
-        record_outcome(task, error.code());
-        error
-    })
 }
 
 /// Samples of one kind, or an internal error if the engine answered another kind.
@@ -254,7 +138,7 @@ async fn run_robot(
     let task = request.task;
     let seed = request.seed;
     let submission = submit(
-        &state,
+        &state.engine,
         task,
         Job {
             request,
@@ -295,24 +179,11 @@ pub async fn robot_goal(
     State(state): State<Arc<AppState>>,
     ValidJson(body): ValidJson<RobotGoalRequest>,
 ) -> Result<Response, ApiError> {
-    let grid = state.engine.bundle().config.goal_grid;
-    let cell = match (body.goal, body.cell) {
-        (Some(GoalPoint { x, y }), None) => {
-            check_finite("goal", [x, y])?;
-            grid.cell_of(x, y).ok_or_else(|| {
-                let half = grid.size_m() / 2.0;
-                invalid(format!("goal ({x}, {y}) is outside the goal grid: x and y must lie in [-{half}, {half})"))
-            })?
-        }
-        (None, Some(cell)) if cell < grid.cell_count() => cell,
-        (None, Some(cell)) => {
-            return Err(invalid(format!(
-                "cell {cell} is outside the grid of {} cells",
-                grid.cell_count()
-            )))
-        }
-        _ => return Err(invalid("give exactly one of goal or cell")),
-    };
+    let cell = goal_cell(
+        &state.engine.bundle().config.goal_grid,
+        body.goal,
+        body.cell,
+    )?;
     let request = request(Task::Goal, TaskInput::GoalCell(cell), None, &body.options)?;
     run_robot(state, request, body.stream).await
 }
@@ -330,7 +201,7 @@ async fn run_human(
         return Err(invalid("format bvh cannot be streamed"));
     }
     let submission = submit(
-        &state,
+        &state.engine,
         task,
         Job {
             request,
@@ -410,15 +281,6 @@ pub async fn human_answer(
     .await
 }
 
-/// Encodes an uploaded motion on a blocking thread (the VQ-VAE encoder is model work).
-async fn encode_motion(state: &AppState, motion: MotionInput) -> Result<TaskInput, ApiError> {
-    let bundle = state.engine.bundle().clone();
-    tokio::task::spawn_blocking(move || motion_to_input(&bundle, motion))
-        .await
-        .map_err(|e| ApiError::Internal(format!("encoding task: {e}")))?
-        .map_err(|e| invalid(e.to_string()))
-}
-
 async fn run_caption(
     state: Arc<AppState>,
     task: Task,
@@ -432,7 +294,7 @@ async fn run_caption(
     let request = request(task, input, None, options)?;
     let seed = request.seed;
     let submission = submit(
-        &state,
+        &state.engine,
         task,
         Job {
             request,
@@ -462,40 +324,8 @@ pub async fn human_caption(
     State(state): State<Arc<AppState>>,
     ValidJson(body): ValidJson<HumanCaptionRequest>,
 ) -> Result<Response, ApiError> {
-    let motion = match (body.joints, body.features, body.tokens) {
-        (Some(joints), None, None) => {
-            let poses = joints
-                .into_iter()
-                .enumerate()
-                .map(|(i, frame)| {
-                    let pose: Pose = frame.try_into().map_err(|f: Vec<[f32; 3]>| {
-                        invalid(format!("joints[{i}] has {} joints, expected 22", f.len()))
-                    })?;
-                    check_finite("joints", pose.iter().flatten().copied())?;
-                    Ok(pose)
-                })
-                .collect::<Result<Vec<Pose>, ApiError>>()?;
-            MotionInput::HumanJoints(poses)
-        }
-        (None, Some(features), None) => {
-            if let Some((i, f)) = features
-                .iter()
-                .enumerate()
-                .find(|(_, f)| f.len() != crate::motion::human::FEATURE_DIM)
-            {
-                return Err(invalid(format!(
-                    "features[{i}] has {} values, expected 263",
-                    f.len()
-                )));
-            }
-            let flat: Vec<f32> = features.into_iter().flatten().collect();
-            check_finite("features", flat.iter().copied())?;
-            MotionInput::HumanFeatures(flat)
-        }
-        (None, None, Some(tokens)) => MotionInput::HumanCodes(tokens),
-        _ => return Err(invalid("give exactly one of joints, features or tokens")),
-    };
-    let input = encode_motion(&state, motion).await?;
+    let motion = human_motion_input(body.joints, body.features, body.tokens)?;
+    let input = encode_motion(&state.engine, motion).await?;
     run_caption(state, Task::CaptionHuman, input, &body.options).await
 }
 
@@ -506,19 +336,8 @@ pub async fn robot_caption(
     State(state): State<Arc<AppState>>,
     ValidJson(body): ValidJson<RobotCaptionRequest>,
 ) -> Result<Response, ApiError> {
-    let motion = match (body.velocities, body.tokens) {
-        (Some(v), None) => {
-            check_finite("velocities", v.iter().flatten().copied())?;
-            MotionInput::RobotVelocities(
-                v.into_iter()
-                    .map(|[f, l, y]| BodyVelocity::new(f, l, y))
-                    .collect(),
-            )
-        }
-        (None, Some(tokens)) => MotionInput::RobotCodes(tokens),
-        _ => return Err(invalid("give exactly one of velocities or tokens")),
-    };
-    let input = encode_motion(&state, motion).await?;
+    let motion = robot_motion_input(body.velocities, body.tokens)?;
+    let input = encode_motion(&state.engine, motion).await?;
     run_caption(state, Task::CaptionRobot, input, &body.options).await
 }
 
