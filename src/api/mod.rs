@@ -1,6 +1,7 @@
 //! The network API: REST handlers, their types and errors, the OpenAPI document and the server.
 
 pub mod error;
+pub mod grpc;
 pub mod openapi;
 pub mod rest;
 pub mod server;

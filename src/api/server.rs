@@ -10,6 +10,7 @@ use axum::Router;
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
 use tower_http::trace::TraceLayer;
 
+use super::grpc::{pb, MotionGlotService, StreamConfig, FILE_DESCRIPTOR_SET};
 use super::rest::{self, AppState};
 use crate::engine::batcher::Engine;
 
@@ -84,6 +85,9 @@ fn describe_metrics() {
 
 pub struct ServeOptions {
     pub http_addr: SocketAddr,
+    /// gRPC address (None: no gRPC service).
+    pub grpc_addr: Option<SocketAddr>,
+    pub stream: StreamConfig,
     pub body_limit: usize,
     /// After SIGTERM, how long the server keeps answering (503 to new work, readiness failing)
     /// before it stops accepting connections, so that load balancers notice first.
@@ -101,15 +105,25 @@ pub async fn serve(
 ) -> anyhow::Result<()> {
     let listener = tokio::net::TcpListener::bind(options.http_addr).await?;
     let local = listener.local_addr()?;
-    // One line on stdout so that scripts and tests can find an ephemeral port.
-    println!("{}", serde_json::json!({ "http": local.to_string() }));
-    tracing::info!(%local, bundle = %engine.bundle().config.name, "serving HTTP");
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let grpc = match options.grpc_addr {
+        Some(addr) => {
+            Some(start_grpc(&engine, addr, options.stream.clone(), stop_rx.clone()).await?)
+        }
+        None => None,
+    };
+    // One line on stdout so that scripts and tests can find ephemeral ports.
+    let grpc_local = grpc.as_ref().map(|(addr, _)| addr.to_string());
+    println!(
+        "{}",
+        serde_json::json!({ "http": local.to_string(), "grpc": grpc_local })
+    );
+    tracing::info!(%local, grpc = ?grpc_local, bundle = %engine.bundle().config.name, "serving");
     let state = Arc::new(AppState {
         engine: engine.clone(),
         metrics,
         body_limit: options.body_limit,
     });
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let server = axum::serve(listener, router(state)).with_graceful_shutdown({
         let mut stop = stop_rx.clone();
         async move {
@@ -122,11 +136,75 @@ pub async fn serve(
     engine.drain();
     tokio::time::sleep(options.drain_delay).await;
     let _ = stop_tx.send(true);
-    match tokio::time::timeout(options.shutdown_grace, server).await {
-        Ok(result) => result??,
+    let finished = async {
+        server.await??;
+        if let Some((_, grpc)) = grpc {
+            grpc.await??;
+        }
+        anyhow::Ok(())
+    };
+    match tokio::time::timeout(options.shutdown_grace, finished).await {
+        Ok(result) => result?,
         Err(_) => tracing::warn!("grace period over; closing remaining connections"),
     }
     Ok(())
+}
+
+type GrpcTask = tokio::task::JoinHandle<Result<(), tonic::transport::Error>>;
+
+/// Starts the gRPC service (the API, grpc.health.v1 following readiness, and reflection).
+async fn start_grpc(
+    engine: &Engine,
+    addr: SocketAddr,
+    stream: StreamConfig,
+    stop: tokio::sync::watch::Receiver<bool>,
+) -> anyhow::Result<(SocketAddr, GrpcTask)> {
+    let listener = tokio::net::TcpListener::bind(addr).await?;
+    let local = listener.local_addr()?;
+    let (reporter, health) = tonic_health::server::health_reporter();
+    tokio::spawn(follow_readiness(engine.clone(), reporter));
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let api = pb::motion_glot_server::MotionGlotServer::new(MotionGlotService::new(
+        engine.clone(),
+        stream,
+    ));
+    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    let task = tokio::spawn(
+        tonic::transport::Server::builder()
+            .add_service(health)
+            .add_service(reflection)
+            .add_service(api)
+            .serve_with_incoming_shutdown(incoming, async move {
+                let mut stop = stop;
+                let _ = stop.wait_for(|s| *s).await;
+            }),
+    );
+    Ok((local, task))
+}
+
+/// Keeps grpc.health.v1 in step with readiness (polled: the probe must not touch the model).
+async fn follow_readiness(engine: Engine, reporter: tonic_health::server::HealthReporter) {
+    use tonic_health::ServingStatus;
+    let mut last = None;
+    loop {
+        let s = engine.status();
+        let serving = !s.stopped && !s.draining && s.queued < s.max_queue;
+        if last != Some(serving) {
+            let status = if serving {
+                ServingStatus::Serving
+            } else {
+                ServingStatus::NotServing
+            };
+            reporter.set_service_status("", status).await;
+            reporter
+                .set_service_status("motionglot.v1.MotionGlot", status)
+                .await;
+            last = Some(serving);
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
 }
 
 async fn shutdown_signal() {

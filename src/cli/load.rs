@@ -152,6 +152,8 @@ async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
     drop(listener);
     let options = ServeOptions {
         http_addr: addr,
+        grpc_addr: None,
+        stream: crate::api::grpc::StreamConfig::default(),
         body_limit: 1 << 20,
         drain_delay: Duration::ZERO,
         shutdown_grace: Duration::from_secs(1),

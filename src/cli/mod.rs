@@ -5,6 +5,7 @@ mod bench;
 mod bundle;
 mod load;
 mod model_tools;
+mod robot_client;
 mod serve;
 
 use clap::{Parser, Subcommand};
@@ -37,6 +38,8 @@ enum Command {
     Generate(model_tools::GenerateArgs),
     /// Serve the HTTP API on a bundle.
     Serve(serve::ServeArgs),
+    /// Stream a robot motion over gRPC and apply its commands at the control rate.
+    RobotClient(robot_client::RobotClientArgs),
     /// Print the OpenAPI document (YAML).
     Openapi,
     /// Benchmarks.
@@ -52,6 +55,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Motion(cmd) => model_tools::motion(cmd),
         Command::Generate(args) => model_tools::generate(args),
         Command::Serve(args) => serve::run(args),
+        Command::RobotClient(args) => robot_client::run(args),
         Command::Openapi => {
             print!(
                 "{}",

@@ -7,9 +7,11 @@ use std::time::Duration;
 
 use clap::Args;
 
+use crate::api::grpc::StreamConfig;
 use crate::api::server::{install_metrics, serve, ServeOptions};
 use crate::engine::batcher::{Engine, EngineConfig};
 use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+use crate::motion::robot::VelocityLimits;
 
 #[derive(Args)]
 pub struct ServeArgs {
@@ -19,6 +21,24 @@ pub struct ServeArgs {
     /// HTTP address; port 0 picks a free port (the bound address is printed as JSON on stdout).
     #[arg(long, default_value = "127.0.0.1:8080", env = "MOTIONGLOT_HTTP_ADDR")]
     http_addr: SocketAddr,
+    /// gRPC address (API, grpc.health.v1, reflection); "off" disables gRPC.
+    #[arg(long, default_value = "127.0.0.1:50051", env = "MOTIONGLOT_GRPC_ADDR")]
+    grpc_addr: String,
+    /// Server cap on robot forward speed (m/s); requests may only lower the limits.
+    #[arg(long, default_value_t = VelocityLimits::default().forward_max, env = "MOTIONGLOT_MAX_FORWARD")]
+    max_forward: f32,
+    #[arg(long, default_value_t = VelocityLimits::default().backward_max, env = "MOTIONGLOT_MAX_BACKWARD")]
+    max_backward: f32,
+    #[arg(long, default_value_t = VelocityLimits::default().lateral_max, env = "MOTIONGLOT_MAX_LATERAL")]
+    max_lateral: f32,
+    #[arg(long, default_value_t = VelocityLimits::default().yaw_rate_max, env = "MOTIONGLOT_MAX_YAW_RATE")]
+    max_yaw_rate: f32,
+    /// Realtime pacing sends chunk k at k x 0.2 s minus this lead (milliseconds).
+    #[arg(long, default_value_t = 100, env = "MOTIONGLOT_REALTIME_LEAD_MS")]
+    realtime_lead_ms: u64,
+    /// A stream client more than this many chunks behind is cut off (RESOURCE_EXHAUSTED).
+    #[arg(long, default_value_t = 25, env = "MOTIONGLOT_MAX_STREAM_LAG")]
+    max_stream_lag: usize,
     /// Most samples decoded together.
     #[arg(long, default_value_t = 32, env = "MOTIONGLOT_MAX_BATCH_SIZE")]
     max_batch_size: usize,
@@ -66,6 +86,26 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         max_request_time: Duration::from_millis(args.request_timeout_ms),
         stream_decode_interval: args.stream_decode_interval.max(1),
     };
+    let grpc_addr = match args.grpc_addr.as_str() {
+        "off" => None,
+        addr => Some(
+            addr.parse()
+                .map_err(|e| anyhow::anyhow!("--grpc-addr {addr:?}: {e}"))?,
+        ),
+    };
+    let limits = VelocityLimits {
+        forward_max: args.max_forward,
+        backward_max: args.max_backward,
+        lateral_max: args.max_lateral,
+        yaw_rate_max: args.max_yaw_rate,
+    };
+    limits.validate()?;
+    let stream = StreamConfig {
+        limits,
+        realtime_lead: Duration::from_millis(args.realtime_lead_ms),
+        max_lag_chunks: args.max_stream_lag.max(1),
+        max_duration: Duration::from_millis(args.request_timeout_ms),
+    };
     let metrics = install_metrics()?;
     let engine = Engine::start(bundle, config);
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -77,6 +117,8 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         Some(metrics),
         ServeOptions {
             http_addr: args.http_addr,
+            grpc_addr,
+            stream,
             body_limit: args.body_limit,
             drain_delay: Duration::from_millis(args.drain_delay_ms),
             shutdown_grace: Duration::from_secs(args.shutdown_grace_s),
