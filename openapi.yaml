@@ -535,6 +535,12 @@ components:
           - 'null'
           description: 'Answer length limit in tokens (default and maximum: the bundle''s limit for the task).'
           minimum: 0
+        min_tokens:
+          type:
+          - integer
+          - 'null'
+          description: 'Content tokens before the answer may end (motions: 0.2 s each), at most max_tokens.'
+          minimum: 0
         sampling:
           $ref: '#/components/schemas/Sampling'
       additionalProperties: false

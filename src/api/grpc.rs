@@ -88,6 +88,7 @@ fn options(o: Option<pb::GenerationOptions>) -> GenerationOptions {
         n: o.n.map(|n| n as usize),
         seed: o.seed,
         max_tokens: o.max_tokens.map(|n| n as usize),
+        min_tokens: o.min_tokens.map(|n| n as usize),
         sampling: Sampling {
             temperature: o.temperature,
             top_k: o.top_k.map(|k| k as usize),
@@ -654,14 +655,28 @@ impl Forwarder {
         );
         progress.frames += commands.len();
         progress.sequence += 1;
-        let queued = self.tx.max_capacity() - self.tx.capacity();
-        if queued >= self.config.max_lag_chunks {
-            return Err(Stop::Error(Status::resource_exhausted(format!(
-                "the client fell more than {} chunks behind; stopping rather than sending stale commands",
-                self.config.max_lag_chunks
-            ))));
-        }
+        self.wait_for_client().await?;
         self.tx.try_send(Ok(chunk)).map_err(|_| Stop::ClientGone)
+    }
+
+    /// A burst of chunks (a decode releases several) is normal; a client that still holds
+    /// `max_lag_chunks` unread chunks after one chunk period has fallen behind.
+    async fn wait_for_client(&self) -> Result<(), Stop> {
+        let grace = Duration::from_secs_f32(self.frames_per_chunk as f32 / self.fps);
+        let started = Instant::now();
+        while self.tx.max_capacity() - self.tx.capacity() >= self.config.max_lag_chunks {
+            if self.tx.is_closed() {
+                return Err(Stop::ClientGone);
+            }
+            if started.elapsed() > grace {
+                return Err(Stop::Error(Status::resource_exhausted(format!(
+                    "the client fell more than {} chunks behind; stopping rather than sending stale commands",
+                    self.config.max_lag_chunks
+                ))));
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        Ok(())
     }
 
     fn chunk(

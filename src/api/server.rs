@@ -165,12 +165,13 @@ async fn start_grpc(
     tokio::spawn(follow_readiness(engine.clone(), reporter));
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1()?;
+    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
     let api = pb::motion_glot_server::MotionGlotServer::new(MotionGlotService::new(
         engine.clone(),
         stream,
     ));
-    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
     let task = tokio::spawn(
         tonic::transport::Server::builder()
             .add_service(health)

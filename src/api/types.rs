@@ -31,6 +31,8 @@ pub struct GenerationOptions {
     pub seed: Option<u64>,
     /// Answer length limit in tokens (default and maximum: the bundle's limit for the task).
     pub max_tokens: Option<usize>,
+    /// Content tokens before the answer may end (motions: 0.2 s each), at most max_tokens.
+    pub min_tokens: Option<usize>,
     #[serde(default)]
     pub sampling: Sampling,
 }

@@ -79,6 +79,7 @@ pub fn request(
         seed: options.seed.unwrap_or_else(rand::random),
         samples,
         max_new_tokens: options.max_tokens,
+        min_new_tokens: options.min_tokens,
     })
 }
 

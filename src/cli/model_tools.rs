@@ -297,6 +297,9 @@ pub struct GenerateArgs {
     samples: usize,
     #[arg(long)]
     max_new_tokens: Option<usize>,
+    /// Content tokens before the answer may end (motions: 0.2 s each).
+    #[arg(long)]
+    min_new_tokens: Option<usize>,
     /// Include the raw 263-d features of human motions.
     #[arg(long)]
     include_features: bool,
@@ -318,6 +321,7 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         seed,
         samples: args.samples,
         max_new_tokens: args.max_new_tokens,
+        min_new_tokens: args.min_new_tokens,
     };
     let samples = run_generation(&bundle, &request, args.include_features)?;
     print_json(&json!({ "task": task, "seed": seed, "samples": samples }))

@@ -6,7 +6,7 @@ use candle_core::Tensor;
 use serde::Serialize;
 
 use super::sampling::{sample_seed, SamplingError, SamplingParams};
-use super::stepper::{run_to_completion, FinishReason, Sequence, Stepper};
+use super::stepper::{run_to_completion, AnswerLength, FinishReason, Sequence, Stepper};
 use crate::model::bundle::{ModelBundle, MotionTokenizer};
 use crate::model::gpt2::GptError;
 use crate::model::template::{Answer, Gait, OutputKind, Task, TaskInput, TemplateError};
@@ -60,6 +60,8 @@ pub struct GenerationRequest {
     pub samples: usize,
     /// Answer length limit in tokens; the bundle's limit for the task when absent.
     pub max_new_tokens: Option<usize>,
+    /// Content tokens before the answer may end (motion codes: 0.2 s each).
+    pub min_new_tokens: Option<usize>,
 }
 
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
@@ -189,6 +191,16 @@ pub fn prepare(
             request.task
         )));
     }
+    let min_new = request.min_new_tokens.unwrap_or(0);
+    if min_new > max_new {
+        return Err(GenerateError::Invalid(format!(
+            "min_tokens {min_new} is more than max_tokens {max_new}"
+        )));
+    }
+    let length = AnswerLength {
+        min: min_new,
+        max: max_new,
+    };
     let prompt =
         bundle
             .template
@@ -209,7 +221,7 @@ pub fn prepare(
                 prompt.clone(),
                 request.sampling,
                 sample_seed(request.seed, i),
-                max_new,
+                length,
             )
         })
         .collect())

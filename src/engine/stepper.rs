@@ -22,6 +22,15 @@ pub enum FinishReason {
     Length,
 }
 
+/// How long an answer may be, in tokens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AnswerLength {
+    /// Content tokens (motion codes or text) before the end token becomes legal.
+    pub min: usize,
+    /// All answer tokens (gait and end token included).
+    pub max: usize,
+}
+
 /// One sample being generated.
 #[derive(Debug)]
 pub struct Sequence {
@@ -32,7 +41,7 @@ pub struct Sequence {
     pub generated: Vec<u32>,
     cache: KvCache,
     sampler: Sampler,
-    max_new_tokens: usize,
+    length: AnswerLength,
     pub finish: Option<FinishReason>,
 }
 
@@ -44,7 +53,7 @@ impl Sequence {
         prompt: Vec<u32>,
         sampling: SamplingParams,
         seed: u64,
-        max_new_tokens: usize,
+        length: AnswerLength,
     ) -> Self {
         Self {
             task,
@@ -53,8 +62,20 @@ impl Sequence {
             generated: Vec::new(),
             cache: model.new_cache(),
             sampler: Sampler::new(sampling, seed),
-            max_new_tokens,
+            length,
             finish: None,
+        }
+    }
+
+    /// The decoding phase, holding the end token back until the minimum length.
+    fn phase(&self, template: &Template) -> Phase {
+        let gait_first = self.task == Task::Robot && self.forced_gait.is_none();
+        let phase = template.phase(self.task, !gait_first, &self.generated);
+        let content = self.generated.len() - usize::from(gait_first && !self.generated.is_empty());
+        if phase == Phase::Rest && content < self.length.min {
+            Phase::First
+        } else {
+            phase
         }
     }
 
@@ -68,7 +89,7 @@ impl Sequence {
 
     /// The most positions this sequence can occupy: its prompt and its answer limit.
     pub fn token_budget(&self) -> usize {
-        self.prompt.len() + self.max_new_tokens
+        self.prompt.len() + self.length.max
     }
 
     /// The answer without its end token.
@@ -133,9 +154,7 @@ impl<'a> Stepper<'a> {
         let mut groups: HashMap<(Task, Phase), Vec<usize>> = HashMap::new();
         for (row, &i) in active.iter().enumerate() {
             let seq = &batch[i];
-            let phase = self
-                .template
-                .phase(seq.task, seq.forced_gait.is_some(), &seq.generated);
+            let phase = seq.phase(self.template);
             groups.entry((seq.task, phase)).or_default().push(row);
         }
         let mut advanced = Vec::with_capacity(active.len());
@@ -202,7 +221,7 @@ impl<'a> Stepper<'a> {
         seq.generated.push(id);
         if id == self.template.end_token(seq.task) {
             seq.finish = Some(FinishReason::EndToken);
-        } else if seq.generated.len() >= seq.max_new_tokens
+        } else if seq.generated.len() >= seq.length.max
             || seq.cache.len() + 1 >= self.model.config().n_positions
         {
             seq.finish = Some(FinishReason::Length);
@@ -249,8 +268,34 @@ mod tests {
             prompt,
             SamplingParams::default(),
             seed,
-            12,
+            AnswerLength { min: 0, max: 12 },
         )
+    }
+
+    #[test]
+    fn the_end_token_waits_for_the_minimum_length() {
+        let Some(model) = tiny_model() else { return };
+        let t = template();
+        let mut stepper = Stepper::new(&model, &t);
+        let prompt = vec![27, 18223, 51681, t.start_token(Task::Goal)];
+        let length = AnswerLength { min: 20, max: 21 };
+        let mut seqs: Vec<Sequence> = (0..4)
+            .map(|seed| {
+                Sequence::new(
+                    &model,
+                    Task::Goal,
+                    None,
+                    prompt.clone(),
+                    SamplingParams::default(),
+                    seed,
+                    length,
+                )
+            })
+            .collect();
+        run_to_completion(&mut stepper, &mut seqs).unwrap();
+        for seq in &seqs {
+            assert!(seq.answer().len() >= 20, "{:?}", seq.answer());
+        }
     }
 
     #[test]

@@ -21,6 +21,8 @@ use crate::motion::robot::GoalGrid;
 pub enum Preset {
     /// 2 layers, width 64, small VQ-VAEs: loads and runs in milliseconds.
     Tiny,
+    /// 4 layers, width 256: slow enough for tests that need generation to take a while.
+    Small,
     /// GPT-2 small (12 layers, width 768) and the official T2M-GPT VQ-VAE shapes.
     Gpt2Small,
 }
@@ -49,6 +51,11 @@ pub fn preset_config(preset: Preset) -> BundleConfig {
             "random-tiny",
             gpt2::Config::with_shape(size, 512, 64, 2, 4),
             32,
+        ),
+        Preset::Small => (
+            "random-small",
+            gpt2::Config::with_shape(size, 512, 256, 4, 8),
+            64,
         ),
         Preset::Gpt2Small => ("random-gpt2-small", gpt2::Config::gpt2_small(size), 512),
     };

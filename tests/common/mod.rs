@@ -1,0 +1,123 @@
+//! A real `motionglot serve` on loopback ports, with a random tiny bundle, for the end-to-end
+//! tests.
+#![allow(dead_code)]
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+
+use serde_json::Value;
+
+/// A random bundle of a preset, made once per test binary.
+fn preset_bundle(preset: &'static str, cell: &'static OnceLock<tempfile::TempDir>) -> PathBuf {
+    let dir = cell.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let status = Command::new(env!("CARGO_BIN_EXE_motionglot"))
+            .args(["bundle", "init", "--random", "--preset", preset, "--out"])
+            .arg(dir.path().join(preset))
+            .stdout(Stdio::null())
+            .status()
+            .unwrap();
+        assert!(status.success());
+        dir
+    });
+    dir.path().join(preset)
+}
+
+pub fn tiny_bundle() -> PathBuf {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    preset_bundle("tiny", &DIR)
+}
+
+pub fn small_bundle() -> PathBuf {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    preset_bundle("small", &DIR)
+}
+
+pub struct Server {
+    child: Child,
+    pub base: String,
+    /// `http://host:port` of the gRPC service.
+    pub grpc: String,
+}
+
+impl Server {
+    pub fn start(extra: &[&str]) -> Self {
+        Self::start_with(&tiny_bundle(), extra)
+    }
+
+    pub fn start_with(bundle: &Path, extra: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_motionglot"))
+            .args([
+                "serve",
+                "--http-addr",
+                "127.0.0.1:0",
+                "--grpc-addr",
+                "127.0.0.1:0",
+                "--bundle",
+            ])
+            .arg(bundle)
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let announced: Value =
+            serde_json::from_str(&line).expect("the server announces its address");
+        let base = format!("http://{}", announced["http"].as_str().unwrap());
+        let grpc = format!("http://{}", announced["grpc"].as_str().unwrap());
+        Self { child, base, grpc }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    pub async fn post(&self, path: &str, body: Value) -> (u16, Value) {
+        let response = client()
+            .post(self.url(path))
+            .json(&body)
+            .send()
+            .await
+            .unwrap();
+        let status = response.status().as_u16();
+        (status, response.json().await.unwrap_or(Value::Null))
+    }
+
+    pub async fn get(&self, path: &str) -> (u16, String) {
+        let response = client().get(self.url(path)).send().await.unwrap();
+        (response.status().as_u16(), response.text().await.unwrap())
+    }
+
+    pub async fn metric(&self, line_prefix: &str) -> f64 {
+        let (_, text) = self.get("/metrics").await;
+        text.lines()
+            .find(|l| l.starts_with(line_prefix))
+            .and_then(|l| l.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0.0)
+    }
+
+    pub fn terminate(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+pub fn client() -> reqwest::Client {
+    static CLIENT: OnceLock<reqwest::Client> = OnceLock::new();
+    CLIENT.get_or_init(reqwest::Client::new).clone()
+}
