@@ -3,6 +3,7 @@
 
 pub mod api;
 pub mod cli;
+pub mod data;
 pub mod engine;
 pub mod model;
 pub mod motion;

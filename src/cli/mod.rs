@@ -3,6 +3,7 @@
 
 mod bench;
 mod bundle;
+mod dataset;
 mod load;
 mod model_tools;
 mod robot_client;
@@ -26,6 +27,9 @@ enum Command {
     /// Create, import or inspect model bundles.
     #[command(subcommand)]
     Bundle(bundle::BundleCommand),
+    /// Generate the synthetic training data.
+    #[command(subcommand)]
+    Dataset(dataset::DatasetCommand),
     /// Continue a token sequence with a GPT-2 (an HF directory or a bundle).
     Lm(model_tools::LmArgs),
     /// Encode features to codes or decode codes with a T2M-GPT VQ-VAE checkpoint.
@@ -50,6 +54,7 @@ enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Bundle(cmd) => bundle::run(cmd),
+        Command::Dataset(cmd) => dataset::run(cmd),
         Command::Lm(args) => model_tools::lm(args),
         Command::Vq(cmd) => model_tools::vq(cmd),
         Command::Motion(cmd) => model_tools::motion(cmd),
