@@ -1,5 +1,6 @@
-//! `motionglot bench serve`: a bounded load test of the HTTP service. Streaming requests are
-//! used so that the time to the first token and to the first motion chunk can be measured too.
+//! `motionglot bench serve`: a bounded load test of the service at several concurrency levels:
+//! plain REST requests, REST with server-sent events (time to the first token and motion chunk)
+//! or gRPC robot streams (time to the first velocity chunk, stream throughput).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -15,11 +16,24 @@ use crate::api::server::{serve, ServeOptions};
 use crate::engine::batcher::{Engine, EngineConfig};
 use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Protocol {
+    /// POST /v1/robot/motion, one JSON answer.
+    Rest,
+    /// POST /v1/robot/motion with "stream": true (server-sent events).
+    RestSse,
+    /// gRPC StreamRobotMotion (pacing asap).
+    GrpcStream,
+}
+
 #[derive(Args)]
 pub struct LoadArgs {
-    /// A running server; without it, one is started in-process on the bundle.
+    /// A running server (`http://host:port`, the gRPC address for grpc-stream); without it, one
+    /// is started in-process on the bundle.
     #[arg(long)]
     url: Option<String>,
+    #[arg(long, value_enum, default_value = "rest")]
+    protocol: Protocol,
     #[arg(long, default_value = DEFAULT_BUNDLE, env = "MOTIONGLOT_BUNDLE")]
     bundle: PathBuf,
     /// Concurrency levels, comma separated.
@@ -33,10 +47,6 @@ pub struct LoadArgs {
     max_tokens: usize,
     #[arg(long, default_value = "walk forward, then turn left")]
     text: String,
-    /// Streaming requests (server-sent events): also measures the time to the first token and
-    /// to the first motion chunk.
-    #[arg(long)]
-    stream: bool,
     /// Give up on a level after this many seconds.
     #[arg(long, default_value_t = 600)]
     level_timeout_s: u64,
@@ -63,6 +73,14 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
         Some(url) => (url.trim_end_matches('/').to_string(), url.clone()),
         None => start_server(&args).await?,
     };
+    let grpc = match args.protocol {
+        Protocol::GrpcStream => Some(
+            crate::api::grpc::pb::motion_glot_client::MotionGlotClient::connect(base.clone())
+                .await
+                .with_context(|| format!("connecting to {base}"))?,
+        ),
+        _ => None,
+    };
     let client = reqwest::Client::new();
     for &concurrency in &levels {
         if concurrency == 0 {
@@ -80,15 +98,21 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
                 next.clone(),
                 args.text.clone(),
             );
-            let (max_tokens, stream) = (args.max_tokens, args.stream);
+            let (max_tokens, protocol, mut grpc) = (args.max_tokens, args.protocol, grpc.clone());
             workers.push(tokio::spawn(async move {
                 let mut results = Vec::new();
                 while next.fetch_add(1, std::sync::atomic::Ordering::SeqCst) < total
                     && Instant::now() < deadline
                 {
                     let seed = results.len() as u64;
-                    results
-                        .push(one_request(&client, &base, &text, max_tokens, seed, stream).await);
+                    let result = match grpc.as_mut() {
+                        Some(grpc) => one_stream(grpc, &text, max_tokens, seed).await,
+                        None => {
+                            let sse = protocol == Protocol::RestSse;
+                            one_request(&client, &base, &text, max_tokens, seed, sse).await
+                        }
+                    };
+                    results.push(result);
                 }
                 results
             }));
@@ -124,6 +148,7 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
         let tokens: usize = timings.iter().map(|t| t.tokens).sum();
         print_json(&json!({
             "bundle": bundle_name,
+            "protocol": format!("{:?}", args.protocol),
             "concurrency": concurrency,
             "requests": timings.len(),
             "errors": errors,
@@ -147,12 +172,14 @@ async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
             ..EngineConfig::default()
         },
     );
-    let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
-    let addr = listener.local_addr()?;
-    drop(listener);
+    let free_port = || -> std::io::Result<std::net::SocketAddr> {
+        std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()
+    };
+    let addr = free_port()?;
+    let grpc_addr = free_port()?;
     let options = ServeOptions {
         http_addr: addr,
-        grpc_addr: None,
+        grpc_addr: Some(grpc_addr),
         stream: crate::api::grpc::StreamConfig::default(),
         body_limit: 1 << 20,
         drain_delay: Duration::ZERO,
@@ -172,6 +199,10 @@ async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
             .await
             .is_ok()
         {
+            let base = match args.protocol {
+                Protocol::GrpcStream => format!("http://{grpc_addr}"),
+                _ => base,
+            };
             return Ok((base, name));
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -246,6 +277,45 @@ async fn one_request(
         }
     }
     bail!("the stream ended without a done event")
+}
+
+async fn one_stream(
+    client: &mut crate::api::grpc::pb::motion_glot_client::MotionGlotClient<
+        tonic::transport::Channel,
+    >,
+    text: &str,
+    max_tokens: usize,
+    seed: u64,
+) -> anyhow::Result<Timing> {
+    use crate::api::grpc::pb;
+    let started = Instant::now();
+    let request = pb::StreamRobotMotionRequest {
+        command: Some(pb::stream_robot_motion_request::Command::Text(
+            text.to_string(),
+        )),
+        options: Some(pb::GenerationOptions {
+            seed: Some(seed),
+            max_tokens: Some(max_tokens as u32),
+            ..Default::default()
+        }),
+        ..Default::default()
+    };
+    let mut stream = client.stream_robot_motion(request).await?.into_inner();
+    let mut timing = Timing {
+        total: Duration::ZERO,
+        first_token: None,
+        first_chunk: None,
+        tokens: 0,
+    };
+    while let Some(chunk) = stream.message().await? {
+        if chunk.r#final {
+            timing.total = started.elapsed();
+            return Ok(timing);
+        }
+        timing.first_chunk.get_or_insert(started.elapsed());
+        timing.tokens += 1;
+    }
+    bail!("the stream ended without its final chunk")
 }
 
 fn percentiles(values: &mut [f64]) -> serde_json::Value {
