@@ -18,8 +18,18 @@ use clap::{Parser, Subcommand};
     about = "MotionGlot multi-embodiment motion generation"
 )]
 pub struct Cli {
+    /// Log format on stderr (set the level with RUST_LOG, default info).
+    #[arg(long, global = true, value_enum, default_value = "text", env = "MOTIONGLOT_LOG_FORMAT")]
+    pub log_format: LogFormat,
     #[command(subcommand)]
     command: Command,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    Text,
+    /// One JSON object per line, with the request span's fields.
+    Json,
 }
 
 #[derive(Subcommand)]
