@@ -5,8 +5,10 @@ pub mod api;
 pub mod cli;
 pub mod data;
 pub mod engine;
+pub mod eval;
 pub mod model;
 pub mod motion;
+pub mod train;
 
 #[cfg(test)]
 pub(crate) mod test_support;

@@ -517,6 +517,42 @@ async fn a_client_that_leaves_frees_its_slot() {
 }
 
 #[tokio::test]
+async fn a_plain_request_whose_client_leaves_is_cancelled() {
+    let server = Server::start_with(&common::small_bundle(), &["--max-batch-size", "64"]);
+    let body =
+        json!({"text": "a person runs", "options": {"n": 32, "min_tokens": 49, "max_tokens": 49}});
+    let result = client()
+        .post(server.url("/v1/human/motion"))
+        .json(&body)
+        .timeout(Duration::from_millis(300))
+        .send()
+        .await;
+    assert!(
+        result.is_err(),
+        "the request should still be running after 300 ms"
+    );
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let cancelled = server
+            .metric("motionglot_requests_total{task=\"human\",outcome=\"cancelled\"}")
+            .await;
+        let (_, ready) = server.get("/health/ready").await;
+        let ready: Value = serde_json::from_str(&ready).unwrap();
+        if cancelled >= 1.0 && ready["active_requests"] == 0 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "not cancelled: {ready}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(
+        server
+            .metric("motionglot_requests_total{task=\"human\",outcome=\"success\"}")
+            .await,
+        0.0
+    );
+}
+
+#[tokio::test]
 async fn deadlines_give_504() {
     let server = Server::start(&["--request-timeout-ms", "1"]);
     let (s, b) = server

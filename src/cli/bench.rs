@@ -30,6 +30,9 @@ pub struct DecodeArgs {
     new_tokens: usize,
     #[arg(long, default_value_t = 16)]
     prompt_len: usize,
+    /// Precision of the GPT's dense-layer weights.
+    #[arg(long, value_enum, default_value = "f32")]
+    dtype: super::WeightDtype,
 }
 
 pub fn run(command: BenchCommand) -> anyhow::Result<()> {
@@ -42,7 +45,8 @@ pub fn run(command: BenchCommand) -> anyhow::Result<()> {
 /// One row of figures: full-vocabulary logits (what a text task or HF `generate` computes) and
 /// robot-motion logits only (the 129 rows a motion task needs).
 fn decode(args: DecodeArgs) -> anyhow::Result<()> {
-    let bundle = ModelBundle::load(&args.bundle, &candle_core::Device::Cpu)?;
+    let bundle =
+        ModelBundle::load_with_dtype(&args.bundle, &candle_core::Device::Cpu, args.dtype.dtype())?;
     let batches: Vec<usize> = parse_list(&args.batch, "--batch")?;
     let motion_rows: Vec<u32> = bundle.template.legal_ids(
         crate::model::template::Task::Goal,
@@ -62,6 +66,7 @@ fn decode(args: DecodeArgs) -> anyhow::Result<()> {
             print_json(&json!({
                 "bundle": bundle.config.name,
                 "batch": batch,
+                "dtype": format!("{:?}", args.dtype),
                 "head": label,
                 "ms_per_step": seconds * 1e3 / args.new_tokens as f64,
                 "tokens_per_s": tokens / seconds,

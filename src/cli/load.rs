@@ -47,6 +47,9 @@ pub struct LoadArgs {
     max_tokens: usize,
     #[arg(long, default_value = "walk forward, then turn left")]
     text: String,
+    /// Precision of the GPT's dense-layer weights (in-process server only).
+    #[arg(long, value_enum, default_value = "f32")]
+    dtype: super::WeightDtype,
     /// Give up on a level after this many seconds.
     #[arg(long, default_value_t = 600)]
     level_timeout_s: u64,
@@ -101,10 +104,12 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
             let (max_tokens, protocol, mut grpc) = (args.max_tokens, args.protocol, grpc.clone());
             workers.push(tokio::spawn(async move {
                 let mut results = Vec::new();
-                while next.fetch_add(1, std::sync::atomic::Ordering::SeqCst) < total
-                    && Instant::now() < deadline
-                {
-                    let seed = results.len() as u64;
+                loop {
+                    let index = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                    if index >= total || Instant::now() >= deadline {
+                        break;
+                    }
+                    let seed = index as u64;
                     let result = match grpc.as_mut() {
                         Some(grpc) => one_stream(grpc, &text, max_tokens, seed).await,
                         None => {
@@ -149,6 +154,7 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
         print_json(&json!({
             "bundle": bundle_name,
             "protocol": format!("{:?}", args.protocol),
+            "dtype": format!("{:?}", args.dtype),
             "concurrency": concurrency,
             "requests": timings.len(),
             "errors": errors,
@@ -163,7 +169,11 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
 }
 
 async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
-    let bundle = Arc::new(ModelBundle::load(&args.bundle, &candle_core::Device::Cpu)?);
+    let bundle = Arc::new(ModelBundle::load_with_dtype(
+        &args.bundle,
+        &candle_core::Device::Cpu,
+        args.dtype.dtype(),
+    )?);
     let name = bundle.config.name.clone();
     let engine = Engine::start(
         bundle,

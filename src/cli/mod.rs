@@ -4,10 +4,12 @@
 mod bench;
 mod bundle;
 mod dataset;
+mod eval;
 mod load;
 mod model_tools;
 mod robot_client;
 mod serve;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -19,7 +21,13 @@ use clap::{Parser, Subcommand};
 )]
 pub struct Cli {
     /// Log format on stderr (set the level with RUST_LOG, default info).
-    #[arg(long, global = true, value_enum, default_value = "text", env = "MOTIONGLOT_LOG_FORMAT")]
+    #[arg(
+        long,
+        global = true,
+        value_enum,
+        default_value = "text",
+        env = "MOTIONGLOT_LOG_FORMAT"
+    )]
     pub log_format: LogFormat,
     #[command(subcommand)]
     command: Command,
@@ -59,6 +67,11 @@ enum Command {
     /// Benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
+    /// Train the VQ-VAEs (stage 1) and the GPT-2 (stage 2) on a synthetic dataset.
+    #[command(subcommand)]
+    Train(train::TrainCommand),
+    /// Measure a bundle on held-out synthetic data with the paper's metrics.
+    Eval(eval::EvalArgs),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -79,6 +92,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Bench(cmd) => bench::run(cmd),
+        Command::Train(cmd) => train::run(cmd),
+        Command::Eval(args) => eval::run(args),
     }
 }
 
@@ -90,6 +105,23 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
     writeln!(out)?;
     out.flush()?;
     Ok(())
+}
+
+/// Weight precision of the GPT's dense layers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WeightDtype {
+    F32,
+    /// Half the memory traffic per decode step; activations stay f32.
+    F16,
+}
+
+impl WeightDtype {
+    pub fn dtype(self) -> candle_core::DType {
+        match self {
+            WeightDtype::F32 => candle_core::DType::F32,
+            WeightDtype::F16 => candle_core::DType::F16,
+        }
+    }
 }
 
 /// Parses `1,2,3` (spaces allowed).

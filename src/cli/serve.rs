@@ -58,6 +58,9 @@ pub struct ServeArgs {
     /// VQ-VAE decoder's receptive field, ~45 tokens, so 1 is the lowest latency and the most work).
     #[arg(long, default_value_t = 4, env = "MOTIONGLOT_STREAM_DECODE_INTERVAL")]
     stream_decode_interval: usize,
+    /// Precision of the GPT's dense-layer weights.
+    #[arg(long, value_enum, default_value = "f32", env = "MOTIONGLOT_DTYPE")]
+    dtype: super::WeightDtype,
     /// Threads for the model's matrix work (default: all cores).
     #[arg(long, env = "MOTIONGLOT_THREADS")]
     threads: Option<usize>,
@@ -77,7 +80,11 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         // candle's matmuls read this once, on first use.
         std::env::set_var("RAYON_NUM_THREADS", threads.max(1).to_string());
     }
-    let bundle = Arc::new(ModelBundle::load(&args.bundle, &candle_core::Device::Cpu)?);
+    let bundle = Arc::new(ModelBundle::load_with_dtype(
+        &args.bundle,
+        &candle_core::Device::Cpu,
+        args.dtype.dtype(),
+    )?);
     let config = EngineConfig {
         max_batch_size: args.max_batch_size.max(1),
         max_queue: args.max_queue.max(1),

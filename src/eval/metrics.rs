@@ -11,7 +11,10 @@ use rand_chacha::ChaCha8Rng;
 /// punctuation stripped from both ends of each word ("left," -> "left", "1.5" stays).
 pub fn tokenize(text: &str) -> Vec<String> {
     text.split_whitespace()
-        .map(|w| w.trim_matches(|c: char| !c.is_alphanumeric()).to_lowercase())
+        .map(|w| {
+            w.trim_matches(|c: char| !c.is_alphanumeric())
+                .to_lowercase()
+        })
         .filter(|w| !w.is_empty())
         .collect()
 }
@@ -264,7 +267,11 @@ pub type Matrix = Vec<Vec<f64>>;
 pub fn mean_and_covariance(data: &[Vec<f64>]) -> Option<(Vec<f64>, Matrix)> {
     let n = data.len();
     let dim = data.first()?.len();
-    if n < 2 || data.iter().any(|v| v.len() != dim || v.iter().any(|x| !x.is_finite())) {
+    if n < 2
+        || data
+            .iter()
+            .any(|v| v.len() != dim || v.iter().any(|x| !x.is_finite()))
+    {
         return None;
     }
     let mu: Vec<f64> = (0..dim)
@@ -346,7 +353,9 @@ pub fn sqrt_psd(matrix: &Matrix) -> Matrix {
     let mut out = vec![vec![0.0; n]; n];
     for i in 0..n {
         for j in 0..n {
-            out[i][j] = (0..n).map(|k| vectors[i][k] * roots[k] * vectors[j][k]).sum();
+            out[i][j] = (0..n)
+                .map(|k| vectors[i][k] * roots[k] * vectors[j][k])
+                .sum();
         }
     }
     out
@@ -481,7 +490,10 @@ mod tests {
         let f = (1.0 + 1.44) * p * r / (r + 1.44 * p);
         assert!(close(rouge_l(&c, std::slice::from_ref(&s)), f, 1e-12));
         // Best precision and best recall are taken over references separately.
-        let refs = vec![words("walk forward turn left now please"), words("walk left")];
+        let refs = vec![
+            words("walk forward turn left now please"),
+            words("walk left"),
+        ];
         // ref 1: lcs 4 -> P 1, R 4/6; ref 2: lcs 2 -> P 0.5, R 1.
         let (p, r) = (1.0, 1.0);
         let f = (1.0 + 1.44) * p * r / (r + 1.44 * p);
@@ -553,7 +565,8 @@ mod tests {
                         .map(|_| {
                             // Box-Muller.
                             let (u, v): (f64, f64) = (rng.random(), rng.random());
-                            shift + (-2.0 * (1.0 - u).ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+                            shift
+                                + (-2.0 * (1.0 - u).ln()).sqrt() * (std::f64::consts::TAU * v).cos()
                         })
                         .collect()
                 })

@@ -249,6 +249,16 @@ pub struct ModelBundle {
 
 impl ModelBundle {
     pub fn load(dir: &Path, device: &Device) -> Result<Self, BundleError> {
+        Self::load_with_dtype(dir, device, DType::F32)
+    }
+
+    /// Loads with the GPT's dense-layer weights in `dense_dtype` (F16 halves the memory read per
+    /// decode step and is faster on CPUs with F16C; embeddings, norms and activations stay F32).
+    pub fn load_with_dtype(
+        dir: &Path,
+        device: &Device,
+        dense_dtype: DType,
+    ) -> Result<Self, BundleError> {
         if !dir.is_dir() {
             return Err(BundleError::Missing(dir.to_path_buf()));
         }
@@ -258,7 +268,7 @@ impl ModelBundle {
             TextCodec::from_file(&tokenizer_path).map_err(|e| invalid(&tokenizer_path, e))?;
         check_layout(text.tokenizer(), &config.vocabulary)
             .map_err(|e| invalid(&tokenizer_path, e))?;
-        let gpt = load_gpt(&dir.join(GPT_FILE), &config.gpt, device)?;
+        let gpt = load_gpt(&dir.join(GPT_FILE), &config.gpt, device, dense_dtype)?;
         let human =
             load_motion_tokenizer(&dir.join(HUMAN_VQVAE_FILE), &config.human_vqvae, device)?;
         let robot =
@@ -328,9 +338,15 @@ pub fn read_finite_tensors(
     Ok(tensors)
 }
 
-fn load_gpt(path: &Path, config: &gpt2::Config, device: &Device) -> Result<Gpt2, BundleError> {
+fn load_gpt(
+    path: &Path,
+    config: &gpt2::Config,
+    device: &Device,
+    dense_dtype: DType,
+) -> Result<Gpt2, BundleError> {
     let tensors = read_finite_tensors(path, device)?;
-    let vb = VarBuilder::from_tensors(tensors, DType::F32, device);
+    // The dense layers take the builder's dtype; everything else is converted to F32 at load.
+    let vb = VarBuilder::from_tensors(tensors, dense_dtype, device);
     Gpt2::load(vb, config).map_err(|e| invalid(path, e))
 }
 

@@ -513,8 +513,8 @@ impl Gpt2 {
             let q = heads(qkv.narrow(1, 0, c)?)?;
             let k = heads(qkv.narrow(1, c, c)?)?;
             let v = heads(qkv.narrow(1, 2 * c, c)?)?;
-            let scores = (q.matmul(&k.transpose(2, 3)?.contiguous()?)? * scale)?
-                .broadcast_add(&mask)?;
+            let scores =
+                (q.matmul(&k.transpose(2, 3)?.contiguous()?)? * scale)?.broadcast_add(&mask)?;
             let probs = candle_nn::ops::softmax(&scores, candle_core::D::Minus1)?;
             let attended = probs
                 .matmul(&v)?

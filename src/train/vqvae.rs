@@ -155,7 +155,12 @@ impl PConv {
         })
     }
 
-    fn same(vb: VarBuilder, c_in: usize, c_out: usize, dilation: usize) -> candle_core::Result<Self> {
+    fn same(
+        vb: VarBuilder,
+        c_in: usize,
+        c_out: usize,
+        dilation: usize,
+    ) -> candle_core::Result<Self> {
         Self::new(vb, c_in, c_out, 3, 1, dilation, dilation)
     }
 
@@ -249,7 +254,10 @@ impl TrainableVqVae {
         let dec_up = (0..cfg.down_t)
             .map(|s| {
                 let vb = dec.pp(2 + s);
-                Ok((ResStack::new(vb.pp(0), cfg)?, PConv::same(vb.pp(2), w, w, 1)?))
+                Ok((
+                    ResStack::new(vb.pp(0), cfg)?,
+                    PConv::same(vb.pp(2), w, w, 1)?,
+                ))
             })
             .collect::<candle_core::Result<_>>()?;
         let model = Self {
@@ -274,7 +282,10 @@ impl TrainableVqVae {
 
     /// `[B, T, D]` -> latents `[B, T', C]`.
     fn encode(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let mut h = self.enc_in.forward(&x.transpose(1, 2)?.contiguous()?)?.relu()?;
+        let mut h = self
+            .enc_in
+            .forward(&x.transpose(1, 2)?.contiguous()?)?
+            .relu()?;
         for (down, res) in &self.enc_down {
             h = res.forward(&down.forward(&h)?, &self.cfg)?;
         }
@@ -283,11 +294,17 @@ impl TrainableVqVae {
 
     /// Latents `[B, T', C]` -> features `[B, T, D]`.
     fn decode(&self, z: &Tensor) -> candle_core::Result<Tensor> {
-        let mut h = self.dec_in.forward(&z.transpose(1, 2)?.contiguous()?)?.relu()?;
+        let mut h = self
+            .dec_in
+            .forward(&z.transpose(1, 2)?.contiguous()?)?
+            .relu()?;
         for (res, conv) in &self.dec_up {
             let r = res.forward(&h, &self.cfg)?;
             let (b, c, t) = r.dims3()?;
-            let up = r.unsqueeze(3)?.broadcast_as((b, c, t, 2))?.reshape((b, c, 2 * t))?;
+            let up = r
+                .unsqueeze(3)?
+                .broadcast_as((b, c, t, 2))?
+                .reshape((b, c, 2 * t))?;
             h = conv.forward(&up)?;
         }
         let h = self.dec_hidden.forward(&h)?.relu()?;
@@ -310,11 +327,7 @@ impl TrainableVqVae {
         let (b, t, c) = z.dims3()?;
         let flat = z.reshape((b * t, c))?;
         let codes = self.nearest(&flat.detach())?;
-        let zq = self
-            .codebook
-            .as_tensor()
-            .detach()
-            .index_select(&codes, 0)?;
+        let zq = self.codebook.as_tensor().detach().index_select(&codes, 0)?;
         let commit = (&flat - &zq)?.sqr()?.mean_all()?;
         let st = (&flat + (&zq - &flat)?.detach())?.reshape((b, t, c))?;
         let out = self.decode(&st)?;
@@ -458,7 +471,10 @@ impl Ema {
                 .with_context(|| format!("{EMA_FILE}: tensor {name} is missing"))?;
             let v = t.flatten_all()?.to_vec1::<f32>()?;
             if v.len() != len {
-                anyhow::bail!("{EMA_FILE}: tensor {name} has {} values, expected {len}", v.len());
+                anyhow::bail!(
+                    "{EMA_FILE}: tensor {name} has {} values, expected {len}",
+                    v.len()
+                );
             }
             Ok(v)
         };
@@ -468,6 +484,31 @@ impl Ema {
             initialised: true,
         })
     }
+}
+
+/// PyTorch's default convolution initialisation (uniform, 1/sqrt(fan_in)); a unit normal
+/// codebook (replaced by encoder outputs on the first training batch).
+fn initial_value(name: &str, shape: &[usize]) -> Init {
+    match shape {
+        _ if name == CODEBOOK => Init::Normal(1.0),
+        [_, fan_in @ ..] if name.ends_with("weight") => {
+            Init::Uniform(1.0 / (fan_in.iter().product::<usize>() as f32).sqrt())
+        }
+        _ => Init::Uniform(0.05),
+    }
+}
+
+/// Bundle-format tensors of an untrained VQ-VAE with identity normalisation (for tests and
+/// for wiring checks before stage 1 has run).
+pub fn initial_tensors(cfg: &VqVaeConfig, seed: u64) -> anyhow::Result<HashMap<String, Tensor>> {
+    let varmap = VarMap::new();
+    TrainableVqVae::new(&varmap, cfg)?;
+    seeded_init(&varmap, &mut ChaCha8Rng::seed_from_u64(seed), initial_value)?;
+    let mut tensors = snapshot(&varmap)?;
+    let d = cfg.input_dim;
+    tensors.insert(MEAN_KEY.into(), Tensor::zeros(d, DType::F32, &Device::Cpu)?);
+    tensors.insert(STD_KEY.into(), Tensor::ones(d, DType::F32, &Device::Cpu)?);
+    Ok(tensors)
 }
 
 /// Options of a stage-1 run.
@@ -563,9 +604,7 @@ pub fn train_vqvae(
     }
     let fpt = cfg.frames_per_token();
     if opts.window < fpt || opts.window % fpt != 0 || opts.batch == 0 {
-        anyhow::bail!(
-            "--window must be a positive multiple of {fpt} frames and --batch positive"
-        );
+        anyhow::bail!("--window must be a positive multiple of {fpt} frames and --batch positive");
     }
     let windows: Vec<usize> = (0..train.motions.len())
         .filter(|&i| train.frames(i) >= opts.window)
@@ -609,13 +648,7 @@ pub fn train_vqvae(
         (state, stats, ema)
     } else {
         let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-        seeded_init(&varmap, &mut rng, |name, shape| match shape {
-            _ if name == CODEBOOK => Init::Normal(1.0),
-            [_, fan_in @ ..] if name.ends_with("weight") => {
-                Init::Uniform(1.0 / (fan_in.iter().product::<usize>() as f32).sqrt())
-            }
-            _ => Init::Uniform(0.05),
-        })?;
+        seeded_init(&varmap, &mut rng, initial_value)?;
         let state = VqState {
             kind: "vqvae".into(),
             step: 0,
@@ -633,7 +666,9 @@ pub fn train_vqvae(
     let resumed_at = state.step;
     state.options = opts.clone();
     // A resumed run draws a different, still seeded, stream of batches.
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ (resumed_at as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        opts.seed ^ (resumed_at as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 1,
+    );
     let normalised: Vec<Vec<f32>> = train.motions.iter().map(|m| stats.normalize(m)).collect();
     let val_batches = validation_batches(val, &stats, opts)?;
     let trainable: Vec<Var> = {
@@ -654,7 +689,11 @@ pub fn train_vqvae(
     let elapsed_before = state.elapsed_s;
     let (mut acc, mut acc_n) = ([0f64; 4], 0usize);
     let d = cfg.input_dim;
-    let rewarm = if resumed_at > 0 { 20.min(opts.warmup.max(1)) } else { 0 };
+    let rewarm = if resumed_at > 0 {
+        20.min(opts.warmup.max(1))
+    } else {
+        0
+    };
     while state.step < opts.steps {
         let step = state.step;
         let mut lr = learning_rate(step, opts.steps, opts.warmup, opts.lr, 0.1);
@@ -751,7 +790,11 @@ fn validation_batches(
     rows.chunks(opts.batch.max(1))
         .map(|chunk| {
             let flat: Vec<f32> = chunk.iter().flatten().copied().collect();
-            Ok(Tensor::from_vec(flat, (chunk.len(), opts.window, d), &Device::Cpu)?)
+            Ok(Tensor::from_vec(
+                flat,
+                (chunk.len(), opts.window, d),
+                &Device::Cpu,
+            )?)
         })
         .collect()
 }
@@ -815,7 +858,7 @@ pub fn load_checkpoint(dir: &Path) -> anyhow::Result<VqCheckpoint> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::model::vqvae::{Activation, VqVae};
 
@@ -959,7 +1002,9 @@ mod tests {
     fn human_statistics_scale_root_and_contacts() {
         let set = MotionSet {
             dim: 263,
-            motions: vec![(0..263 * 2).map(|i| (i % 263) as f32 * (i / 263) as f32).collect()],
+            motions: vec![(0..263 * 2)
+                .map(|i| (i % 263) as f32 * (i / 263) as f32)
+                .collect()],
         };
         let s = Stats::compute(&set).unwrap();
         assert!((s.std[1] - 0.5 / 5.0).abs() < 1e-5);

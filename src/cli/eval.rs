@@ -1,0 +1,219 @@
+//! `motionglot eval`: measures a bundle on held-out synthetic data (see `crate::eval`).
+//!
+//! Prints the settings and one markdown table (unless `--out-md` takes it), then the report
+//! as one line of JSON, always last on stdout; progress goes to stderr.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use candle_core::Device;
+use clap::Args;
+
+use super::print_json;
+use crate::data::DatasetSize;
+use crate::eval::classifier::ClassifierConfig;
+use crate::eval::data::DEFAULT_DATA_SEED;
+use crate::eval::{evaluate, parse_split, EvalData, EvalOptions};
+use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    #[arg(long, default_value = DEFAULT_BUNDLE, env = "MOTIONGLOT_BUNDLE")]
+    bundle: PathBuf,
+    /// test (held-out combinations and phrasings) or val (in-distribution).
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// A dataset directory written by `motionglot dataset build`; without it the data is
+    /// generated in memory (--data-size, --data-seed).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Size of the in-memory dataset whose split is evaluated: tiny, small or full.
+    #[arg(long, default_value = "small")]
+    data_size: DatasetSize,
+    /// Seed of the in-memory dataset (the default of `dataset build`).
+    #[arg(long, default_value_t = DEFAULT_DATA_SEED)]
+    data_seed: u64,
+    /// Seeds sampling, the goal-cell draw and the Diversity pairs.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Most prompts per task (spread evenly over the split); all when absent.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Goal cells drawn from the split's goal pairs.
+    #[arg(long, default_value_t = 50)]
+    goal_cells: usize,
+    /// Samples per goal cell.
+    #[arg(long, default_value_t = 40)]
+    goal_samples: usize,
+    /// Prompts per task that MMod samples repeatedly.
+    #[arg(long, default_value_t = 20)]
+    mmod_prompts: usize,
+    /// Samples per MMod prompt (paired as 0-1, 2-3, ...; 0 skips MMod).
+    #[arg(long, default_value_t = 20)]
+    mmod_samples: usize,
+    /// Random pairs per Diversity value.
+    #[arg(long, default_value_t = 300)]
+    diversity_pairs: usize,
+    /// Most train motions per human set (actions, questions) for the action classifier.
+    #[arg(long, default_value_t = 800)]
+    classifier_samples: usize,
+    /// Full-batch training epochs of the action classifier.
+    #[arg(long, default_value_t = 300)]
+    classifier_epochs: usize,
+    /// Sequences decoded together.
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    /// Also write the JSON report here.
+    #[arg(long)]
+    out_json: Option<PathBuf>,
+    /// Write the markdown report here instead of stdout.
+    #[arg(long)]
+    out_md: Option<PathBuf>,
+    /// No progress on stderr.
+    #[arg(long)]
+    quiet: bool,
+}
+
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    let split = parse_split(&args.split)?;
+    let options = EvalOptions {
+        seed: args.seed,
+        limit: args.limit,
+        goal_cells: args.goal_cells,
+        goal_samples: args.goal_samples,
+        mmod_prompts: args.mmod_prompts,
+        mmod_samples: args.mmod_samples,
+        diversity_pairs: args.diversity_pairs,
+        batch: args.batch,
+        classifier: ClassifierConfig {
+            epochs: args.classifier_epochs,
+            seed: args.seed,
+            ..ClassifierConfig::default()
+        },
+        progress: !args.quiet,
+    };
+    options.validate()?;
+    let bundle = ModelBundle::load(&args.bundle, &Device::Cpu)?;
+    let data = match &args.data {
+        Some(dir) => EvalData::load(dir, split, args.classifier_samples)
+            .with_context(|| format!("reading the dataset at {}", dir.display()))?,
+        None => EvalData::generate(
+            args.data_seed,
+            args.data_size,
+            split,
+            args.classifier_samples,
+        )?,
+    };
+    let report = evaluate(&bundle, &data, &options)?;
+    let markdown = report.markdown();
+    match &args.out_md {
+        Some(path) => std::fs::write(path, &markdown)
+            .with_context(|| format!("writing {}", path.display()))?,
+        None => print!("{markdown}\n"),
+    }
+    if let Some(path) = &args.out_json {
+        let json = serde_json::to_string_pretty(&report)? + "\n";
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+    }
+    print_json(&report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: EvalArgs,
+    }
+
+    fn parse(args: &[&str]) -> EvalArgs {
+        Cli::try_parse_from(std::iter::once("eval").chain(args.iter().copied()))
+            .unwrap()
+            .args
+    }
+
+    #[test]
+    fn eval_runs_on_a_dataset_directory_and_writes_both_reports() {
+        let dir = tempfile::tempdir().unwrap();
+        let bundle = dir.path().join("bundle");
+        crate::model::presets::random_bundle(crate::model::presets::Preset::Tiny, 1)
+            .unwrap()
+            .write(&bundle)
+            .unwrap();
+        let data = dir.path().join("data");
+        let options = crate::data::DatasetOptions {
+            seed: 4,
+            size: DatasetSize::Tiny,
+        };
+        crate::data::build_dataset(&options, &data, false).unwrap();
+        let (json, md) = (dir.path().join("r.json"), dir.path().join("r.md"));
+        let s = |p: &std::path::Path| p.to_str().unwrap().to_owned();
+        let (b, d, j, m) = (s(&bundle), s(&data), s(&json), s(&md));
+        let args = parse(&[
+            "--bundle",
+            &b,
+            "--data",
+            &d,
+            "--split",
+            "val",
+            "--limit",
+            "2",
+            "--goal-cells",
+            "1",
+            "--goal-samples",
+            "2",
+            "--mmod-prompts",
+            "1",
+            "--mmod-samples",
+            "2",
+            "--classifier-epochs",
+            "10",
+            "--out-json",
+            &j,
+            "--out-md",
+            &m,
+            "--quiet",
+        ]);
+        run(args).unwrap();
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        assert_eq!(report["settings"]["split"], "val");
+        assert_eq!(report["text_to_robot"]["prompts"], 2);
+        for (section, field) in [
+            ("text_to_robot", "direction_adherence"),
+            ("text_to_robot", "back_translation_bleu4"),
+            ("text_to_robot", "diversity"),
+            ("text_to_robot", "real_diversity"),
+            ("text_to_robot", "mmod"),
+            ("gait", "accuracy"),
+            ("goal", "success"),
+            ("text_to_human", "accuracy"),
+            ("text_to_human", "fid"),
+            ("text_to_human", "mmod"),
+            ("qa", "fid"),
+            ("caption_human", "rouge_l"),
+            ("caption_robot", "bleu1"),
+        ] {
+            assert!(
+                report[section].get(field).is_some(),
+                "{section}.{field} missing"
+            );
+        }
+        let markdown = std::fs::read_to_string(&md).unwrap();
+        assert!(markdown.contains("| Text → robot | Direction adherence % ↑ |"));
+    }
+
+    #[test]
+    fn bad_arguments_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("none");
+        let m = missing.to_str().unwrap();
+        assert!(run(parse(&["--bundle", m, "--split", "train"])).is_err());
+        assert!(run(parse(&["--bundle", m, "--mmod-samples", "1"])).is_err());
+        assert!(run(parse(&["--bundle", m])).is_err());
+        assert!(Cli::try_parse_from(["eval", "--goal-cells", "-3"]).is_err());
+    }
+}

@@ -1,0 +1,363 @@
+//! `motionglot train vqvae|gpt|export`: the training pipeline (see `crate::train`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use clap::{Args, Subcommand, ValueEnum};
+
+use super::print_json;
+use crate::data::{load_samples, HumanSample, QuestionSample, RobotSample, Split};
+use crate::model::bundle::{
+    self, BundleConfig, BundleParts, MotionConfig, TextVocabulary, FORMAT_VERSION,
+};
+use crate::model::gpt2;
+use crate::model::template::{TaskPrefixes, Template};
+use crate::model::tokenizer::{extend_with_motion_tokens, TextCodec};
+use crate::model::vocabulary::VocabLayout;
+use crate::model::vqvae::{Activation, VqVaeConfig};
+use crate::motion::robot::{velocities_to_flat, GoalGrid};
+use crate::train::corpus::{self, corpus_texts, motion_tokenizer, task_sequences, train_bpe};
+use crate::train::gpt::{self, GptSetup, GptTrainOptions};
+use crate::train::vqvae::{self, MotionSet, VqTrainOptions};
+
+#[derive(Subcommand)]
+pub enum TrainCommand {
+    /// Stage 1: train a motion VQ-VAE (T2M-GPT objective, EMA codebook with resets).
+    Vqvae(VqArgs),
+    /// Stage 2: train the GPT-2 on the six tasks; every checkpoint is a complete bundle.
+    Gpt(GptArgs),
+    /// Copy a stage-2 checkpoint into a clean bundle directory (validated on write).
+    Export(ExportArgs),
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Embodiment {
+    Human,
+    Robot,
+}
+
+#[derive(Args)]
+pub struct VqArgs {
+    #[arg(long, value_enum)]
+    embodiment: Embodiment,
+    /// A dataset directory written by `motionglot dataset build`.
+    #[arg(long)]
+    data: PathBuf,
+    /// Checkpoint directory (created; holds vqvae.safetensors, ema.safetensors, state.json).
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
+    /// Training window in frames (a multiple of 4).
+    #[arg(long, default_value_t = 64)]
+    window: usize,
+    #[arg(long, default_value_t = 5e-4)]
+    lr: f64,
+    #[arg(long, default_value_t = 100)]
+    warmup: usize,
+    #[arg(long, default_value_t = 1234)]
+    seed: u64,
+    /// Continue from the checkpoint in --out (if there is one) up to --steps.
+    #[arg(long)]
+    resume: bool,
+    /// Codebook size (default: 256 human, 128 robot).
+    #[arg(long)]
+    nb_code: Option<usize>,
+    /// Channels of the convolutions and of the codes (default: 128 human, 64 robot).
+    #[arg(long)]
+    width: Option<usize>,
+    /// Residual blocks per stack.
+    #[arg(long, default_value_t = 2)]
+    depth: usize,
+    #[arg(long, default_value_t = 250)]
+    val_every: usize,
+    #[arg(long, default_value_t = 250)]
+    checkpoint_every: usize,
+    #[arg(long, default_value_t = 25)]
+    log_every: usize,
+    /// No progress bar or log lines.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+pub struct GptArgs {
+    #[arg(long)]
+    data: PathBuf,
+    /// Stage-1 checkpoint directory of the human VQ-VAE.
+    #[arg(long)]
+    human_vqvae: PathBuf,
+    /// Stage-1 checkpoint directory of the robot VQ-VAE.
+    #[arg(long)]
+    robot_vqvae: PathBuf,
+    /// Checkpoint directory: a complete bundle plus train_state.json.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    #[arg(long, default_value_t = 16)]
+    batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    #[arg(long, default_value_t = 100)]
+    warmup: usize,
+    #[arg(long, default_value_t = 0.01)]
+    weight_decay: f64,
+    #[arg(long, default_value_t = 1234)]
+    seed: u64,
+    /// Continue from the checkpoint in --out (its tokenizer and config) up to --steps.
+    #[arg(long)]
+    resume: bool,
+    #[arg(long, default_value_t = 4)]
+    n_layer: usize,
+    #[arg(long, default_value_t = 192)]
+    n_embd: usize,
+    #[arg(long, default_value_t = 6)]
+    n_head: usize,
+    #[arg(long, default_value_t = 256)]
+    n_positions: usize,
+    /// Size of the compact text BPE (256 bytes + merges).
+    #[arg(long, default_value_t = 1024)]
+    text_vocab: usize,
+    #[arg(long, default_value = "motionglot-tiny")]
+    name: String,
+    #[arg(long, default_value_t = 250)]
+    val_every: usize,
+    #[arg(long, default_value_t = 250)]
+    checkpoint_every: usize,
+    #[arg(long, default_value_t = 25)]
+    log_every: usize,
+    /// Validation sequences per task.
+    #[arg(long, default_value_t = 48)]
+    val_per_task: usize,
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+pub struct ExportArgs {
+    /// A stage-2 checkpoint directory.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long)]
+    name: Option<String>,
+    #[arg(long)]
+    description: Option<String>,
+}
+
+pub fn run(command: TrainCommand) -> anyhow::Result<()> {
+    match command {
+        TrainCommand::Vqvae(args) => train_vq(args),
+        TrainCommand::Gpt(args) => train_gpt(args),
+        TrainCommand::Export(args) => export(args),
+    }
+}
+
+fn human_motions(data: &Path, split: Split) -> anyhow::Result<MotionSet> {
+    let mut motions: Vec<Vec<f32>> = load_samples::<HumanSample>(data, split)?
+        .into_iter()
+        .map(|s| s.features)
+        .collect();
+    motions.extend(
+        load_samples::<QuestionSample>(data, split)?
+            .into_iter()
+            .map(|s| s.features),
+    );
+    Ok(MotionSet { dim: 263, motions })
+}
+
+fn robot_motions(data: &Path, split: Split) -> anyhow::Result<MotionSet> {
+    let motions = load_samples::<RobotSample>(data, split)?
+        .iter()
+        .map(|s| velocities_to_flat(&s.velocities))
+        .collect();
+    Ok(MotionSet { dim: 3, motions })
+}
+
+fn train_vq(args: VqArgs) -> anyhow::Result<()> {
+    let (input_dim, nb_code, width) = match args.embodiment {
+        Embodiment::Human => (263, 256, 128),
+        Embodiment::Robot => (3, 128, 64),
+    };
+    let width = args.width.unwrap_or(width);
+    let cfg = VqVaeConfig {
+        input_dim,
+        nb_code: args.nb_code.unwrap_or(nb_code),
+        code_dim: width,
+        output_emb_width: width,
+        width,
+        depth: args.depth,
+        down_t: 2,
+        stride_t: 2,
+        dilation_growth_rate: 3,
+        activation: Activation::Relu,
+    };
+    let load = |split| match args.embodiment {
+        Embodiment::Human => human_motions(&args.data, split),
+        Embodiment::Robot => robot_motions(&args.data, split),
+    };
+    let train = load(Split::Train)?;
+    let val = load(Split::Val)?;
+    let opts = VqTrainOptions {
+        steps: args.steps,
+        batch: args.batch,
+        window: args.window,
+        lr: args.lr,
+        warmup: args.warmup,
+        seed: args.seed,
+        val_every: args.val_every,
+        checkpoint_every: args.checkpoint_every,
+        log_every: args.log_every,
+        quiet: args.quiet,
+        ..Default::default()
+    };
+    let report = vqvae::train_vqvae(&cfg, &train, &val, &opts, &args.out, args.resume)?;
+    print_json(&report)
+}
+
+fn train_gpt(args: GptArgs) -> anyhow::Result<()> {
+    let human = vqvae::load_checkpoint(&args.human_vqvae)?;
+    let robot = vqvae::load_checkpoint(&args.robot_vqvae)?;
+    let resuming = args.resume && args.out.join(gpt::STATE_FILE).is_file();
+    let (config, tokenizer) = if resuming {
+        let config = bundle::read_config(&args.out.join(bundle::CONFIG_FILE))?;
+        let path = args.out.join(bundle::TOKENIZER_FILE);
+        let tokenizer = tokenizers::Tokenizer::from_file(&path)
+            .map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+        if config.human_vqvae != human.config || config.robot_vqvae != robot.config {
+            anyhow::bail!(
+                "{}: the checkpoint was trained with other VQ-VAE architectures",
+                args.out.display()
+            );
+        }
+        (config, tokenizer)
+    } else {
+        let prefixes = TaskPrefixes::default();
+        let texts = corpus_texts(&args.data, &prefixes)?;
+        let bpe = train_bpe(&texts, args.text_vocab)?;
+        let layout = VocabLayout::after_text(
+            corpus::text_count(&bpe),
+            human.config.nb_code as u32,
+            robot.config.nb_code as u32,
+            GoalGrid::default().cell_count(),
+        );
+        let tokenizer = extend_with_motion_tokens(bpe, &layout)?;
+        let mut gpt = gpt2::Config::with_shape(
+            layout.size as usize,
+            args.n_positions,
+            args.n_embd,
+            args.n_layer,
+            args.n_head,
+        );
+        gpt.eos_token_id = Some(layout.end_of_text.id);
+        let config = BundleConfig {
+            format_version: FORMAT_VERSION,
+            name: args.name.clone(),
+            description: "MotionGlot trained from scratch on the synthetic MotionGlot Server \
+                          dataset (not motion capture, no real robot data); see README.md."
+                .into(),
+            text_vocabulary: TextVocabulary::CompactBpe,
+            gpt,
+            human_vqvae: human.config.clone(),
+            robot_vqvae: robot.config.clone(),
+            vocabulary: layout,
+            prefixes,
+            motion: MotionConfig::fitting(args.n_positions),
+            goal_grid: GoalGrid::default(),
+        };
+        (config, tokenizer)
+    };
+    config
+        .validate()
+        .map_err(|e| anyhow::anyhow!("bundle config: {e}"))?;
+    let codec = TextCodec::new(tokenizer.clone())?;
+    let template = Template::new(config.vocabulary.clone(), config.prefixes.clone());
+    let human_tok = motion_tokenizer(&human.config, &human.tensors)?;
+    let robot_tok = motion_tokenizer(&robot.config, &robot.tensors)?;
+    let max_len = config.gpt.n_positions;
+    let (train, train_stats) = task_sequences(
+        &args.data,
+        Split::Train,
+        &template,
+        &codec,
+        &human_tok,
+        &robot_tok,
+        max_len,
+    )
+    .context("building the training sequences")?;
+    let (val, _) = task_sequences(
+        &args.data,
+        Split::Val,
+        &template,
+        &codec,
+        &human_tok,
+        &robot_tok,
+        max_len,
+    )
+    .context("building the validation sequences")?;
+    if !args.quiet {
+        eprintln!(
+            "corpus: {} training sequences {} (dropped: {} too long, {} too short), {} validation",
+            train.len(),
+            serde_json::to_string(&train_stats.per_task)?,
+            train_stats.too_long,
+            train_stats.too_short,
+            val.len()
+        );
+    }
+    let setup = GptSetup {
+        config,
+        tokenizer,
+        human_vqvae: human.tensors,
+        robot_vqvae: robot.tensors,
+    };
+    let opts = GptTrainOptions {
+        steps: args.steps,
+        batch: args.batch,
+        lr: args.lr,
+        warmup: args.warmup,
+        weight_decay: args.weight_decay,
+        seed: args.seed,
+        val_every: args.val_every,
+        checkpoint_every: args.checkpoint_every,
+        log_every: args.log_every,
+        val_per_task: args.val_per_task,
+        quiet: args.quiet,
+    };
+    let report = gpt::train_gpt(&setup, &train, &val, &opts, &args.out, args.resume)?;
+    print_json(&report)
+}
+
+fn export(args: ExportArgs) -> anyhow::Result<()> {
+    let dir = &args.checkpoint;
+    let mut config = bundle::read_config(&dir.join(bundle::CONFIG_FILE))?;
+    if let Some(name) = args.name {
+        config.name = name;
+    }
+    if let Some(description) = args.description {
+        config.description = description;
+    }
+    let path = dir.join(bundle::TOKENIZER_FILE);
+    let tokenizer = tokenizers::Tokenizer::from_file(&path)
+        .map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+    let dev = candle_core::Device::Cpu;
+    let read = |file: &str| bundle::read_finite_tensors(&dir.join(file), &dev);
+    let parts = BundleParts {
+        config,
+        tokenizer,
+        gpt: read(bundle::GPT_FILE)?,
+        human_vqvae: read(bundle::HUMAN_VQVAE_FILE)?,
+        robot_vqvae: read(bundle::ROBOT_VQVAE_FILE)?,
+    };
+    let written = parts.write(&args.out)?;
+    print_json(&serde_json::json!({
+        "bundle": args.out,
+        "name": written.config.name,
+        "vocab_size": written.config.gpt.vocab_size,
+        "bytes": written.size_on_disk(),
+    }))
+}

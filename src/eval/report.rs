@@ -1,0 +1,419 @@
+//! The evaluation report: the JSON form (these structs, serialised) and one markdown table in
+//! the style of the paper's result tables, with the paper's headline figures beside ours.
+//!
+//! Units: percentages (adherence, success, accuracy, precision) and translation scores
+//! (BLEU, ROUGE-L) are on a 0-100 scale, as the paper prints them; distances are in the units
+//! of their feature space (standardised robot summaries, classifier features). A value that
+//! is undefined for the run (no sample, fewer than two for a distance) is `null`.
+
+use serde::Serialize;
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalReport {
+    pub settings: Settings,
+    pub classifier: ClassifierReport,
+    pub text_to_robot: TextToRobotReport,
+    pub gait: GaitReport,
+    pub goal: GoalReport,
+    pub text_to_human: HumanReport,
+    pub qa: HumanReport,
+    pub caption_human: CaptionReport,
+    pub caption_robot: CaptionReport,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Settings {
+    pub bundle: String,
+    pub bundle_dir: String,
+    pub split: String,
+    pub data: String,
+    pub seed: u64,
+    pub limit: Option<usize>,
+    pub goal_cells: usize,
+    pub goal_samples: usize,
+    pub mmod_prompts: usize,
+    pub mmod_samples: usize,
+    pub diversity_pairs: usize,
+    pub batch: usize,
+    pub sampling: String,
+    pub seconds: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ClassifierReport {
+    pub train_examples: usize,
+    /// % of its training motions the classifier gets right.
+    pub train_accuracy: Option<f64>,
+    pub input_dim: usize,
+    pub feature_dim: usize,
+    pub classes: Vec<&'static str>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TextToRobotReport {
+    pub prompts: usize,
+    pub samples: usize,
+    pub failed: usize,
+    /// % of samples whose path matches every step of the command program.
+    pub direction_adherence: Option<f64>,
+    /// The same rule on the real trajectories of the prompts.
+    pub real_direction_adherence: Option<f64>,
+    /// Back-translation: the generated motion captioned by the model vs the references.
+    pub back_translation_bleu1: Option<f64>,
+    pub back_translation_bleu4: Option<f64>,
+    pub back_translation_rouge_l: Option<f64>,
+    pub diversity: Option<f64>,
+    pub real_diversity: Option<f64>,
+    /// diversity / real_diversity (the goal is within 0.8 .. 1.2).
+    pub diversity_ratio: Option<f64>,
+    pub mmod: Option<f64>,
+    pub mmod_prompts: usize,
+    pub mmod_samples: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GaitReport {
+    pub samples: usize,
+    pub gallop_prompts: usize,
+    /// % of text-to-robot samples whose gait token is the program's gait.
+    pub accuracy: Option<f64>,
+    /// % of samples answering with gallop whose prompt asked for it (sentiment precision).
+    pub gallop_precision: Option<f64>,
+    /// % of gallop prompts answered with gallop.
+    pub gallop_recall: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GoalReport {
+    pub cells: usize,
+    pub samples_per_cell: usize,
+    pub samples: usize,
+    pub failed: usize,
+    /// % of samples ending inside their goal cell.
+    pub success: Option<f64>,
+    /// Mean distance (m) from a sample's end point to its cell's centre.
+    pub mean_end_distance_m: Option<f64>,
+    pub diversity: Option<f64>,
+    /// Diversity of the real goal trajectories of the chosen cells.
+    pub real_diversity: Option<f64>,
+    /// Mean pairwise distance among the samples of one cell.
+    pub mmod: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HumanReport {
+    pub prompts: usize,
+    pub samples: usize,
+    pub failed: usize,
+    /// % of generated motions the classifier assigns the prompt's action(s).
+    pub accuracy: Option<f64>,
+    /// The same on the prompts' real motions.
+    pub real_accuracy: Option<f64>,
+    /// Between classifier features of generated and real motions.
+    pub fid: Option<f64>,
+    pub diversity: Option<f64>,
+    pub real_diversity: Option<f64>,
+    pub mmod: Option<f64>,
+    pub mmod_prompts: usize,
+    pub mmod_samples: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CaptionReport {
+    pub samples: usize,
+    pub failed: usize,
+    pub bleu1: Option<f64>,
+    pub bleu4: Option<f64>,
+    pub rouge_l: Option<f64>,
+    pub mean_words: Option<f64>,
+    /// The first reference caption scored against the others: how far references agree.
+    pub reference_bleu1: Option<f64>,
+    pub reference_bleu4: Option<f64>,
+    pub reference_rouge_l: Option<f64>,
+}
+
+fn cell(value: Option<f64>, decimals: usize) -> String {
+    match value {
+        Some(v) if v.is_finite() => format!("{v:.decimals$}"),
+        _ => "–".to_owned(),
+    }
+}
+
+struct Row<'a> {
+    task: &'a str,
+    metric: &'a str,
+    ours: Option<f64>,
+    real: Option<f64>,
+    paper: Option<f64>,
+    decimals: usize,
+}
+
+fn row<'a>(
+    task: &'a str,
+    metric: &'a str,
+    ours: Option<f64>,
+    real: Option<f64>,
+    paper: Option<f64>,
+    decimals: usize,
+) -> Row<'a> {
+    Row {
+        task,
+        metric,
+        ours,
+        real,
+        paper,
+        decimals,
+    }
+}
+
+impl EvalReport {
+    /// The report as markdown: the settings, then one table.
+    pub fn markdown(&self) -> String {
+        let s = &self.settings;
+        let r = &self.text_to_robot;
+        let g = &self.goal;
+        let (h, q) = (&self.text_to_human, &self.qa);
+        let (ch, cr) = (&self.caption_human, &self.caption_robot);
+        let mut out = String::new();
+        out.push_str(&format!("# MotionGlot evaluation: {}\n\n", s.bundle));
+        let limit = s.limit.map_or("none".to_owned(), |l| l.to_string());
+        let lines = [
+            format!("bundle: {} ({})", s.bundle, s.bundle_dir),
+            format!("split: {}; data: {}", s.split, s.data),
+            format!("seed: {}; limit: {limit} prompts per task; batch: {}", s.seed, s.batch),
+            format!(
+                "prompts: text-to-robot {}, text-to-human {}, Q&A {}, human captions {}, robot captions {}",
+                r.prompts, h.prompts, q.prompts, ch.samples, cr.samples
+            ),
+            format!(
+                "goal reaching: {} cells x {} samples; MMod: {} prompts x {} samples; Diversity: {} pairs",
+                g.cells, g.samples_per_cell, s.mmod_prompts, s.mmod_samples, s.diversity_pairs
+            ),
+            format!(
+                "action classifier: {} train motions, train accuracy {} %",
+                self.classifier.train_examples,
+                cell(self.classifier.train_accuracy, 1)
+            ),
+            format!("sampling: {}", s.sampling),
+            format!(
+                "failed samples: robot {}, goal {}, human {}, Q&A {}, human captions {}, robot captions {}",
+                r.failed, g.failed, h.failed, q.failed, ch.failed, cr.failed
+            ),
+            format!("time: {:.1} s", s.seconds),
+        ];
+        for line in lines {
+            out.push_str(&format!("- {line}\n"));
+        }
+        out.push('\n');
+        let rows = [
+            row(
+                "Text → robot",
+                "Direction adherence % ↑",
+                r.direction_adherence,
+                r.real_direction_adherence,
+                None,
+                1,
+            ),
+            row(
+                "Text → robot",
+                "Back-translation B@1 ↑",
+                r.back_translation_bleu1,
+                None,
+                Some(64.7),
+                1,
+            ),
+            row(
+                "Text → robot",
+                "Back-translation B@4 ↑",
+                r.back_translation_bleu4,
+                None,
+                Some(36.5),
+                1,
+            ),
+            row(
+                "Text → robot",
+                "Back-translation ROUGE-L ↑",
+                r.back_translation_rouge_l,
+                None,
+                None,
+                1,
+            ),
+            row(
+                "Text → robot",
+                "Diversity →",
+                r.diversity,
+                r.real_diversity,
+                Some(3.74),
+                2,
+            ),
+            row("Text → robot", "MMod ↑", r.mmod, None, Some(2.35), 2),
+            row(
+                "Sentiment → gait",
+                "Gait accuracy % ↑",
+                self.gait.accuracy,
+                None,
+                None,
+                1,
+            ),
+            row(
+                "Sentiment → gait",
+                "Gallop precision % ↑",
+                self.gait.gallop_precision,
+                None,
+                Some(100.0),
+                1,
+            ),
+            row(
+                "Sentiment → gait",
+                "Gallop recall % ↑",
+                self.gait.gallop_recall,
+                None,
+                None,
+                1,
+            ),
+            row(
+                "Goal reaching",
+                "Success % ↑",
+                g.success,
+                None,
+                Some(62.0),
+                1,
+            ),
+            row(
+                "Goal reaching",
+                "End distance to cell centre (m) ↓",
+                g.mean_end_distance_m,
+                None,
+                None,
+                2,
+            ),
+            row(
+                "Goal reaching",
+                "Diversity →",
+                g.diversity,
+                g.real_diversity,
+                None,
+                2,
+            ),
+            row("Goal reaching", "MMod →", g.mmod, None, None, 2),
+            row(
+                "Text → human",
+                "Action accuracy % ↑",
+                h.accuracy,
+                h.real_accuracy,
+                None,
+                1,
+            ),
+            row("Text → human", "FID ↓", h.fid, None, Some(0.162), 3),
+            row(
+                "Text → human",
+                "Diversity →",
+                h.diversity,
+                h.real_diversity,
+                Some(9.72),
+                2,
+            ),
+            row("Text → human", "MMod ↑", h.mmod, None, Some(3.48), 2),
+            row(
+                "Q&A → human",
+                "Action accuracy % ↑",
+                q.accuracy,
+                q.real_accuracy,
+                None,
+                1,
+            ),
+            row("Q&A → human", "FID ↓", q.fid, None, Some(0.19), 3),
+            row(
+                "Q&A → human",
+                "Diversity →",
+                q.diversity,
+                q.real_diversity,
+                None,
+                2,
+            ),
+            row("Q&A → human", "MMod ↑", q.mmod, None, None, 2),
+            row(
+                "Human captioning",
+                "B@1 ↑",
+                ch.bleu1,
+                ch.reference_bleu1,
+                Some(50.1),
+                1,
+            ),
+            row(
+                "Human captioning",
+                "B@4 ↑",
+                ch.bleu4,
+                ch.reference_bleu4,
+                Some(13.5),
+                1,
+            ),
+            row(
+                "Human captioning",
+                "ROUGE-L ↑",
+                ch.rouge_l,
+                ch.reference_rouge_l,
+                Some(41.8),
+                1,
+            ),
+            row(
+                "Robot captioning",
+                "B@1 ↑",
+                cr.bleu1,
+                cr.reference_bleu1,
+                Some(64.7),
+                1,
+            ),
+            row(
+                "Robot captioning",
+                "B@4 ↑",
+                cr.bleu4,
+                cr.reference_bleu4,
+                Some(41.1),
+                1,
+            ),
+            row(
+                "Robot captioning",
+                "ROUGE-L ↑",
+                cr.rouge_l,
+                cr.reference_rouge_l,
+                Some(74.5),
+                1,
+            ),
+        ];
+        out.push_str(
+            "| Task | Metric | This bundle | Real data | Paper |\n|---|---|---:|---:|---:|\n",
+        );
+        for r in rows {
+            out.push_str(&format!(
+                "| {} | {} | {} | {} | {} |\n",
+                r.task,
+                r.metric,
+                cell(r.ours, r.decimals),
+                cell(r.real, r.decimals),
+                cell(r.paper, r.decimals),
+            ));
+        }
+        out.push_str(
+            "\nReal data: the metric on the held-out motions themselves (for captioning, the \
+             first reference caption scored against the others). Paper: MotionGlot's published \
+             figures on QUAD-LOCO / HumanML3D / QUES-CAP with learned evaluators; this run uses \
+             synthetic data, a small action classifier and standardised robot summaries, so \
+             FID, Diversity and MMod are comparable with the real-data column, not with the \
+             paper's. ↑ higher is better, ↓ lower, → closer to real.\n",
+        );
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cells_format_missing_and_present_values() {
+        assert_eq!(cell(None, 2), "–");
+        assert_eq!(cell(Some(f64::NAN), 2), "–");
+        assert_eq!(cell(Some(3.14159), 2), "3.14");
+    }
+}
