@@ -404,19 +404,7 @@ async fn a_cancelled_stream_frees_its_slot() {
     let first = stream.message().await.unwrap().unwrap();
     assert!(!first.r#final);
     drop(stream);
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let cancelled = server
-            .metric("motionglot_requests_total{task=\"robot\",outcome=\"cancelled\"}")
-            .await;
-        let (_, ready) = server.get("/health/ready").await;
-        let ready: Value = serde_json::from_str(&ready).unwrap();
-        if cancelled >= 1.0 && ready["active_requests"] == 0 {
-            break;
-        }
-        assert!(Instant::now() < deadline, "slot not freed: {ready}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    server.wait_for_cancellation("robot").await;
     assert_eq!(load.await.unwrap(), 200);
     assert_eq!(
         server

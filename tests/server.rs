@@ -500,19 +500,7 @@ async fn a_client_that_leaves_frees_its_slot() {
     let first = body.next().await.unwrap().unwrap();
     assert!(String::from_utf8_lossy(&first).contains("admitted"));
     drop(body);
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let cancelled = server
-            .metric("motionglot_requests_total{task=\"human\",outcome=\"cancelled\"}")
-            .await;
-        let (_, ready) = server.get("/health/ready").await;
-        let ready: Value = serde_json::from_str(&ready).unwrap();
-        if cancelled >= 1.0 && ready["active_requests"] == 0 {
-            break;
-        }
-        assert!(Instant::now() < deadline, "slot not freed: {ready}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    server.wait_for_cancellation("human").await;
     assert_eq!(server.metric("motionglot_batch_size").await, 0.0);
 }
 
@@ -531,19 +519,7 @@ async fn a_plain_request_whose_client_leaves_is_cancelled() {
         result.is_err(),
         "the request should still be running after 300 ms"
     );
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let cancelled = server
-            .metric("motionglot_requests_total{task=\"human\",outcome=\"cancelled\"}")
-            .await;
-        let (_, ready) = server.get("/health/ready").await;
-        let ready: Value = serde_json::from_str(&ready).unwrap();
-        if cancelled >= 1.0 && ready["active_requests"] == 0 {
-            break;
-        }
-        assert!(Instant::now() < deadline, "not cancelled: {ready}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    server.wait_for_cancellation("human").await;
     assert_eq!(
         server
             .metric("motionglot_requests_total{task=\"human\",outcome=\"success\"}")

@@ -103,6 +103,22 @@ impl Server {
             .unwrap_or(0.0)
     }
 
+    /// Waits until a request of `task` was cancelled and the batch is empty again.
+    pub async fn wait_for_cancellation(&self, task: &str) {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+        let counter = format!("motionglot_requests_total{{task=\"{task}\",outcome=\"cancelled\"}}");
+        loop {
+            let cancelled = self.metric(&counter).await;
+            let (_, ready) = self.get("/health/ready").await;
+            let ready: Value = serde_json::from_str(&ready).unwrap();
+            if cancelled >= 1.0 && ready["active_requests"] == 0 {
+                return;
+            }
+            assert!(std::time::Instant::now() < deadline, "not cancelled: {ready}");
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        }
+    }
+
     pub fn terminate(&mut self) {
         let _ = Command::new("kill")
             .args(["-TERM", &self.child.id().to_string()])
