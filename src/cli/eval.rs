@@ -3,13 +3,13 @@
 //! Prints the settings and one markdown table (unless `--out-md` takes it), then the report
 //! as one line of JSON, always last on stdout; progress goes to stderr.
 
+use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
 use candle_core::Device;
 use clap::Args;
 
-use super::print_json;
 use crate::data::DatasetSize;
 use crate::eval::classifier::ClassifierConfig;
 use crate::eval::data::DEFAULT_DATA_SEED;
@@ -75,6 +75,12 @@ pub struct EvalArgs {
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+    let stdout = std::io::stdout();
+    execute(args, &mut stdout.lock())
+}
+
+/// [`run`] writing its standard output to `out`.
+fn execute(args: EvalArgs, out: &mut impl Write) -> anyhow::Result<()> {
     let split = parse_split(&args.split)?;
     let options = EvalOptions {
         seed: args.seed,
@@ -109,13 +115,16 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     match &args.out_md {
         Some(path) => std::fs::write(path, &markdown)
             .with_context(|| format!("writing {}", path.display()))?,
-        None => print!("{markdown}\n"),
+        None => writeln!(out, "{markdown}")?,
     }
     if let Some(path) = &args.out_json {
         let json = serde_json::to_string_pretty(&report)? + "\n";
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
     }
-    print_json(&report)
+    serde_json::to_writer(&mut *out, &report)?;
+    writeln!(out)?;
+    out.flush()?;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -177,9 +186,14 @@ mod tests {
             &m,
             "--quiet",
         ]);
-        run(args).unwrap();
+        let mut stdout = Vec::new();
+        execute(args, &mut stdout).unwrap();
         let report: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        // The markdown went to its file; stdout holds the JSON report on its last line.
+        let stdout = String::from_utf8(stdout).unwrap();
+        let last: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+        assert_eq!(last, report);
         assert_eq!(report["settings"]["split"], "val");
         assert_eq!(report["text_to_robot"]["prompts"], 2);
         for (section, field) in [

@@ -279,18 +279,16 @@ pub fn mean_and_covariance(data: &[Vec<f64>]) -> Option<(Vec<f64>, Matrix)> {
         .collect();
     let mut cov = vec![vec![0.0; dim]; dim];
     for v in data {
-        for i in 0..dim {
-            let di = v[i] - mu[i];
-            for j in i..dim {
-                cov[i][j] += di * (v[j] - mu[j]);
+        let centred: Vec<f64> = v.iter().zip(&mu).map(|(x, m)| x - m).collect();
+        for (row, di) in cov.iter_mut().zip(&centred) {
+            for (c, dj) in row.iter_mut().zip(&centred) {
+                *c += di * dj;
             }
         }
     }
-    for i in 0..dim {
-        for j in i..dim {
-            cov[i][j] /= (n - 1) as f64;
-            cov[j][i] = cov[i][j];
-        }
+    let denominator = (n - 1) as f64;
+    for c in cov.iter_mut().flatten() {
+        *c /= denominator;
     }
     Some((mu, cov))
 }
@@ -323,15 +321,16 @@ pub fn symmetric_eigen(matrix: &Matrix) -> (Vec<f64>, Matrix) {
                 let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
                 let c = 1.0 / (t * t + 1.0).sqrt();
                 let s = t * c;
-                for k in 0..n {
-                    let (akp, akq) = (a[k][p], a[k][q]);
-                    a[k][p] = c * akp - s * akq;
-                    a[k][q] = s * akp + c * akq;
+                for row in a.iter_mut() {
+                    let (akp, akq) = (row[p], row[q]);
+                    row[p] = c * akp - s * akq;
+                    row[q] = s * akp + c * akq;
                 }
-                for k in 0..n {
-                    let (apk, aqk) = (a[p][k], a[q][k]);
-                    a[p][k] = c * apk - s * aqk;
-                    a[q][k] = s * apk + c * aqk;
+                let (low, high) = a.split_at_mut(q);
+                for (x, y) in low[p].iter_mut().zip(high[0].iter_mut()) {
+                    let (apk, aqk) = (*x, *y);
+                    *x = c * apk - s * aqk;
+                    *y = s * apk + c * aqk;
                 }
                 for row in v.iter_mut() {
                     let (vkp, vkq) = (row[p], row[q]);
@@ -391,14 +390,15 @@ pub fn frechet_distance(mu1: &[f64], s1: &Matrix, mu2: &[f64], s2: &Matrix) -> O
     let diff: f64 = mu1.iter().zip(mu2).map(|(a, b)| (a - b) * (a - b)).sum();
     let trace = |s: &Matrix| (0..n).map(|i| s[i][i]).sum::<f64>();
     let root1 = sqrt_psd(s1);
-    let mut inner = matmul(&matmul(&root1, s2), &root1);
-    for i in 0..n {
-        for j in i + 1..n {
-            let avg = 0.5 * (inner[i][j] + inner[j][i]);
-            inner[i][j] = avg;
-            inner[j][i] = avg;
-        }
-    }
+    let product = matmul(&matmul(&root1, s2), &root1);
+    // Symmetric in exact arithmetic; rounding is averaged away.
+    let inner: Matrix = (0..n)
+        .map(|i| {
+            (0..n)
+                .map(|j| 0.5 * (product[i][j] + product[j][i]))
+                .collect()
+        })
+        .collect();
     let cross = trace(&sqrt_psd(&inner));
     Some((diff + trace(s1) + trace(s2) - 2.0 * cross).max(0.0))
 }
@@ -483,7 +483,7 @@ mod tests {
         let s = words("walk forward then turn left");
         assert!(close(rouge_l(&s, std::slice::from_ref(&s)), 1.0, 1e-12));
         assert_eq!(rouge_l(&s, &[words("a person jumps")]), 0.0);
-        assert_eq!(rouge_l(&[], &[s.clone()]), 0.0);
+        assert_eq!(rouge_l(&[], std::slice::from_ref(&s)), 0.0);
         // LCS("walk forward turn left", "walk forward then turn left") = 4: P = 1, R = 0.8.
         let c = words("walk forward turn left");
         let (p, r) = (1.0, 0.8);
@@ -518,7 +518,11 @@ mod tests {
         // MMod: pairs (0,1), (2,3): distances 1 and 3 -> 2; the odd sample is unused.
         let group = vec![vec![0.0], vec![1.0], vec![0.0], vec![3.0], vec![100.0]];
         let other = vec![vec![0.0], vec![4.0]];
-        assert!(close(mmod(&[group.clone()]).unwrap(), 2.0, 1e-12));
+        assert!(close(
+            mmod(std::slice::from_ref(&group)).unwrap(),
+            2.0,
+            1e-12
+        ));
         assert!(close(mmod(&[group, other, vec![]]).unwrap(), 3.0, 1e-12));
         assert!(mmod(&[vec![vec![1.0]]]).is_none());
     }

@@ -176,6 +176,7 @@ struct Context<'a> {
     bundle: &'a ModelBundle,
     options: &'a EvalOptions,
     fps: f32,
+    started: Instant,
 }
 
 impl Context<'_> {
@@ -191,7 +192,8 @@ impl Context<'_> {
 
     fn note(&self, message: &str) {
         if self.options.progress {
-            eprintln!("eval: {message}");
+            let elapsed = self.started.elapsed().as_secs_f32();
+            eprintln!("eval: [{elapsed:6.1} s] {message}");
         }
     }
 
@@ -216,6 +218,7 @@ pub fn evaluate(
         bundle,
         options,
         fps: bundle.config.motion.fps,
+        started,
     };
     cx.note("training the action classifier on the train split");
     let classifier = train_classifier(data, &options.classifier)?;
@@ -338,7 +341,9 @@ fn train_classifier(
     }
     if examples.is_empty() {
         return Err(EvalError::Invalid(
-            "the train split has no human motions to train the action classifier on".into(),
+            "no train-split human motions to train the action classifier on (see --data and \
+             --classifier-samples)"
+                .into(),
         ));
     }
     Ok(ActionClassifier::train(&examples, config)?)

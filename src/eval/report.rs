@@ -176,11 +176,13 @@ impl EvalReport {
         let (ch, cr) = (&self.caption_human, &self.caption_robot);
         let mut out = String::new();
         out.push_str(&format!("# MotionGlot evaluation: {}\n\n", s.bundle));
-        let limit = s.limit.map_or("none".to_owned(), |l| l.to_string());
+        let limit = s
+            .limit
+            .map_or("none".to_owned(), |l| format!("{l} prompts per task"));
         let lines = [
             format!("bundle: {} ({})", s.bundle, s.bundle_dir),
             format!("split: {}; data: {}", s.split, s.data),
-            format!("seed: {}; limit: {limit} prompts per task; batch: {}", s.seed, s.batch),
+            format!("seed: {}; limit: {limit}; batch: {}", s.seed, s.batch),
             format!(
                 "prompts: text-to-robot {}, text-to-human {}, Q&A {}, human captions {}, robot captions {}",
                 r.prompts, h.prompts, q.prompts, ch.samples, cr.samples
@@ -414,6 +416,6 @@ mod tests {
     fn cells_format_missing_and_present_values() {
         assert_eq!(cell(None, 2), "–");
         assert_eq!(cell(Some(f64::NAN), 2), "–");
-        assert_eq!(cell(Some(3.14159), 2), "3.14");
+        assert_eq!(cell(Some(1.23456), 2), "1.23");
     }
 }

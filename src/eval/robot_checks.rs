@@ -384,7 +384,8 @@ mod tests {
 
     #[test]
     fn real_test_trajectories_follow_their_programs() {
-        let samples = generate_robot_samples(11, Split::Test, 120);
+        let mut samples = generate_robot_samples(11, Split::Test, 240);
+        samples.extend(generate_robot_samples(11, Split::Train, 240));
         let failed: Vec<_> = samples
             .iter()
             .map(|s| {
