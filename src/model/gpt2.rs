@@ -509,7 +509,11 @@ impl Gpt2 {
             x.reshape((b, t, nh, hd))?.transpose(1, 2)?.contiguous()
         };
         for block in &self.blocks {
-            let qkv = block.c_attn.forward(&block.ln_1.forward(&hidden)?)?;
+            let qkv = block.c_attn.forward(&dense_layer_norm(
+                &block.ln_1,
+                &hidden,
+                cfg.layer_norm_epsilon,
+            )?)?;
             let q = heads(qkv.narrow(1, 0, c)?)?;
             let k = heads(qkv.narrow(1, c, c)?)?;
             let v = heads(qkv.narrow(1, 2 * c, c)?)?;
@@ -522,18 +526,40 @@ impl Gpt2 {
                 .contiguous()?
                 .reshape((b * t, c))?;
             hidden = (hidden + block.attn_proj.forward(&attended)?)?;
-            let mlp = block
-                .mlp_proj
-                .forward(&block.c_fc.forward(&block.ln_2.forward(&hidden)?)?.gelu()?)?;
+            let mlp = block.mlp_proj.forward(
+                &block
+                    .c_fc
+                    .forward(&dense_layer_norm(
+                        &block.ln_2,
+                        &hidden,
+                        cfg.layer_norm_epsilon,
+                    )?)?
+                    .gelu()?,
+            )?;
             hidden = (hidden + mlp)?;
         }
-        let hidden = self.ln_f.forward(&hidden)?;
+        let hidden = dense_layer_norm(&self.ln_f, &hidden, cfg.layer_norm_epsilon)?;
         let logits = if cfg.tie_word_embeddings {
             hidden.matmul(&self.wte.t()?)?
         } else {
             hidden.matmul(&self.lm_head_t)?
         };
         Ok(logits.reshape((b, t, cfg.vocab_size))?)
+    }
+}
+
+/// Layer norm from basic candle ops. `candle_nn::LayerNorm::forward` takes a fused kernel for
+/// contiguous input that records no backward op, so gradients would stop there; this computes
+/// the same values differentiably (used by [`Gpt2::forward_dense`] only).
+fn dense_layer_norm(ln: &LayerNorm, x: &Tensor, eps: f64) -> candle_core::Result<Tensor> {
+    let mean = x.mean_keepdim(candle_core::D::Minus1)?;
+    let centred = x.broadcast_sub(&mean)?;
+    let var = centred.sqr()?.mean_keepdim(candle_core::D::Minus1)?;
+    let normed = centred.broadcast_div(&(var + eps)?.sqrt()?)?;
+    let scaled = normed.broadcast_mul(ln.weight())?;
+    match ln.bias() {
+        Some(bias) => scaled.broadcast_add(bias),
+        None => Ok(scaled),
     }
 }
 

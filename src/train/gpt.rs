@@ -546,6 +546,78 @@ mod tests {
         assert!(train_gpt(&other, &seqs, &seqs, &options(30), dir.path(), true).is_err());
     }
 
+    /// Every parameter gets a gradient through `forward_dense` (candle's fused layer norm
+    /// records no backward op, which once left only the embedding trainable), and attention
+    /// weights' gradients match finite differences.
+    #[test]
+    fn every_parameter_gets_the_right_gradient() {
+        let dev = Device::Cpu;
+        let cfg = Config::with_shape(31, 16, 16, 1, 2);
+        let varmap = VarMap::new();
+        let model = Gpt2::load(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        seeded_init(&varmap, &mut rng, |name, _| {
+            if name.contains("ln") && name.ends_with("weight") {
+                Init::One
+            } else {
+                Init::Normal(0.5)
+            }
+        })
+        .unwrap();
+        let tokens = Tensor::new(&[[1u32, 5, 9, 3, 7, 2]], &dev).unwrap();
+        let r = Tensor::randn(0f32, 1.0, (1, 6, 31), &dev).unwrap();
+        let loss = |m: &Gpt2| {
+            (m.forward_dense(&tokens).unwrap() * &r)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_dtype(DType::F64)
+                .unwrap()
+        };
+        let grads = loss(&model).backward().unwrap();
+        let vars = varmap.data().lock().unwrap().clone();
+        for (name, var) in &vars {
+            assert!(
+                grads.get(var.as_tensor()).is_some(),
+                "no gradient for {name}"
+            );
+        }
+        let var = &vars["h.0.attn.c_attn.weight"];
+        let g = grads
+            .get(var.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let orig = var
+            .as_tensor()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        // Query, key and value columns of a few input rows.
+        for idx in [0usize, 20, 40, 48 * 5 + 3, 48 * 7 + 35] {
+            let eps = 1e-2f32;
+            let at = |delta: f32| {
+                let mut w = orig.clone();
+                w[idx] += delta;
+                var.set(&Tensor::from_vec(w, var.dims(), &dev).unwrap())
+                    .unwrap();
+                loss(&model).to_scalar::<f64>().unwrap() as f32
+            };
+            let numeric = (at(eps) - at(-eps)) / (2.0 * eps);
+            var.set(&Tensor::from_vec(orig.clone(), var.dims(), &dev).unwrap())
+                .unwrap();
+            let tol = 2e-2 * numeric.abs().max(g[idx].abs()).max(1e-2);
+            assert!(
+                (g[idx] - numeric).abs() < tol,
+                "entry {idx}: {} vs {numeric}",
+                g[idx]
+            );
+        }
+    }
+
     #[test]
     fn bad_sequences_are_rejected() {
         let (setup, mut seqs) = setup();

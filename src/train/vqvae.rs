@@ -23,8 +23,8 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use candle_core::{DType, Device, Module, Tensor, Var};
-use candle_nn::{Conv1d, Conv1dConfig, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -126,10 +126,19 @@ impl Stats {
     }
 }
 
-/// A 1-D convolution that pads its input itself (see `model::vqvae::PaddedConv`: candle's
-/// conv1d backward overflows on short sequences with large padding).
+/// A 1-D convolution computed as unfold + matmul. candle 0.11's CPU conv1d backward feeds a
+/// transposed (non-contiguous) gradient as the kernel of its weight-gradient convolution and
+/// gets wrong weight gradients (huggingface/candle#3735, reported for conv2d), which made
+/// training diverge; unfolding with `narrow` and one matmul keeps every op on well-tested
+/// backward rules. Zero padding is applied here, as T2M-GPT's `nn.Conv1d(padding=p)` does.
 struct PConv {
-    conv: Conv1d,
+    /// `[c_out, c_in * kernel]` view of the `[c_out, c_in, kernel]` weight.
+    weight: Tensor,
+    bias: Tensor,
+    c_in: usize,
+    kernel: usize,
+    stride: usize,
+    dilation: usize,
     pad: usize,
 }
 
@@ -143,14 +152,15 @@ impl PConv {
         dilation: usize,
         pad: usize,
     ) -> candle_core::Result<Self> {
-        let cfg = Conv1dConfig {
-            padding: 0,
+        let weight = vb.get((c_out, c_in, kernel), "weight")?;
+        let bias = vb.get(c_out, "bias")?;
+        Ok(Self {
+            weight: weight.reshape((c_out, c_in * kernel))?,
+            bias,
+            c_in,
+            kernel,
             stride,
             dilation,
-            ..Default::default()
-        };
-        Ok(Self {
-            conv: candle_nn::conv1d(c_in, c_out, kernel, cfg, vb)?,
             pad,
         })
     }
@@ -164,8 +174,46 @@ impl PConv {
         Self::new(vb, c_in, c_out, 3, 1, dilation, dilation)
     }
 
+    /// `[B, c_in, L]` -> `[B, c_out, L_out]`.
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        self.conv.forward(&x.pad_with_zeros(2, self.pad, self.pad)?)
+        let (b, c, l) = x.dims3()?;
+        if c != self.c_in {
+            candle_core::bail!("conv expects {} channels, got {c}", self.c_in);
+        }
+        let padded_len = l + 2 * self.pad;
+        let span = self.dilation * (self.kernel - 1) + 1;
+        if padded_len < span {
+            candle_core::bail!("sequence of {l} frames is shorter than the kernel span");
+        }
+        let l_out = (padded_len - span) / self.stride + 1;
+        // One spare zero on the right lets every strided tap be a `narrow` of length
+        // `stride * l_out` followed by a reshape.
+        let extra = (self.stride * l_out + span - 1).saturating_sub(padded_len + 1) + 1;
+        let x = x.pad_with_zeros(2, self.pad, self.pad + extra)?;
+        let taps = (0..self.kernel)
+            .map(|k| {
+                let tap = x.narrow(2, k * self.dilation, self.stride * l_out)?;
+                if self.stride == 1 {
+                    Ok(tap)
+                } else {
+                    tap.reshape((b, c, l_out, self.stride))?
+                        .narrow(3, 0, 1)?
+                        .squeeze(3)
+                }
+            })
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        // [B, c_in, K, L_out] -> [B, L_out, c_in * K]
+        let cols = Tensor::stack(&taps, 2)?
+            .reshape((b, c * self.kernel, l_out))?
+            .transpose(1, 2)?
+            .contiguous()?
+            .reshape((b * l_out, c * self.kernel))?;
+        let c_out = self.bias.dim(0)?;
+        cols.matmul(&self.weight.t()?)?
+            .broadcast_add(&self.bias)?
+            .reshape((b, l_out, c_out))?
+            .transpose(1, 2)?
+            .contiguous()
     }
 }
 
@@ -439,8 +487,9 @@ impl Ema {
             let row = &mut book[code * c..(code + 1) * c];
             if self.count[code] >= 1.0 {
                 live += 1;
-                for j in 0..c {
-                    row[j] = self.sum[code * c + j] / self.count[code];
+                let count = self.count[code];
+                for (r, s) in row.iter_mut().zip(&self.sum[code * c..(code + 1) * c]) {
+                    *r = s / count;
                 }
             } else {
                 row.copy_from_slice(&random_row(rng));
@@ -603,7 +652,7 @@ pub fn train_vqvae(
         );
     }
     let fpt = cfg.frames_per_token();
-    if opts.window < fpt || opts.window % fpt != 0 || opts.batch == 0 {
+    if opts.window < fpt || !opts.window.is_multiple_of(fpt) || opts.batch == 0 {
         anyhow::bail!("--window must be a positive multiple of {fpt} frames and --batch positive");
     }
     let windows: Vec<usize> = (0..train.motions.len())
@@ -707,12 +756,14 @@ pub fn train_vqvae(
             let start = rng.random_range(0..=train.frames(i) - opts.window);
             batch.extend_from_slice(&normalised[i][start * d..(start + opts.window) * d]);
         }
+        let xmax = batch.iter().fold(0f32, |m, v| m.max(v.abs()));
         let x = Tensor::from_vec(batch, (opts.batch, opts.window, d), &Device::Cpu)?;
         let f = model.forward(&x)?;
         let mut grads = f.total.backward()?;
         clip_gradients(&mut grads, &trainable, 1.0)?;
         opt.step(&grads)?;
         state.live_codes = ema.update(&model.codebook, &f.latents, &f.codes, cfg, &mut rng)?;
+        let zmax = f.latents.iter().fold(0f32, |m, v| m.max(v.abs()));
         let total = f.total.to_scalar::<f32>()?;
         if !total.is_finite() {
             anyhow::bail!("the loss became {total} at step {step} (lower --lr)");
@@ -730,7 +781,7 @@ pub fn train_vqvae(
             let m: Vec<f64> = acc.iter().map(|a| a / acc_n.max(1) as f64).collect();
             state.train_loss = Some(m[0] as f32);
             progress.log(format!(
-                "step {done}/{} loss {:.4} recon {:.4} vel {:.4} commit {:.4} live_codes {} lr {lr:.2e} {rate:.1} windows/s {:.0}s",
+                "step {done}/{} loss {:.4} recon {:.4} vel {:.4} commit {:.4} live_codes {} lr {lr:.2e} |x|max {xmax:.1} |z|max {zmax:.2} {rate:.1} windows/s {:.0}s",
                 opts.steps, m[0], m[1], m[2], m[3], state.live_codes, elapsed_before + elapsed
             ));
             acc = [0.0; 4];
@@ -907,6 +958,73 @@ pub(crate) mod tests {
             log_every: 10,
             quiet: true,
             ..Default::default()
+        }
+    }
+
+    /// Forward equals candle's conv1d; the weight gradient of `sum(out * r)` equals the
+    /// hand-computed correlation of `r` with the padded input (the gradient candle's own conv1d
+    /// backward gets wrong on CPU).
+    #[test]
+    fn unfolded_conv_has_exact_forward_and_weight_gradient() {
+        let dev = Device::Cpu;
+        for (kernel, stride, dilation, pad) in [(4, 2, 1, 1), (3, 1, 3, 3), (1, 1, 1, 0)] {
+            let (b, c_in, c_out, l) = (2, 3, 4, 10);
+            let varmap = VarMap::new();
+            let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+            let conv = PConv::new(vb, c_in, c_out, kernel, stride, dilation, pad).unwrap();
+            seeded_init(&varmap, &mut ChaCha8Rng::seed_from_u64(9), |_, _| {
+                Init::Uniform(0.5)
+            })
+            .unwrap();
+            let x = Tensor::randn(0f32, 1.0, (b, c_in, l), &dev).unwrap();
+            let out = conv.forward(&x).unwrap();
+            let w = varmap.data().lock().unwrap()["weight"].as_tensor().clone();
+            let bias = varmap.data().lock().unwrap()["bias"].as_tensor().clone();
+            let reference = x
+                .conv1d(&w, pad, stride, dilation, 1)
+                .unwrap()
+                .broadcast_add(&bias.reshape((1, c_out, 1)).unwrap())
+                .unwrap();
+            let diff = (&out - &reference)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap();
+            assert!(diff.to_scalar::<f32>().unwrap() < 1e-5);
+            let l_out = out.dim(2).unwrap();
+            let r = Tensor::randn(0f32, 1.0, (b, c_out, l_out), &dev).unwrap();
+            let grads = (&out * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let got = grads
+                .get(&w)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            let xp = x
+                .pad_with_zeros(2, pad, pad)
+                .unwrap()
+                .to_vec3::<f32>()
+                .unwrap();
+            let rv = r.to_vec3::<f32>().unwrap();
+            for o in 0..c_out {
+                for i in 0..c_in {
+                    for k in 0..kernel {
+                        let mut want = 0f32;
+                        for bi in 0..b {
+                            for t in 0..l_out {
+                                want += rv[bi][o][t] * xp[bi][i][t * stride + k * dilation];
+                            }
+                        }
+                        let g = got[(o * c_in + i) * kernel + k];
+                        assert!(
+                            (g - want).abs() < 1e-4,
+                            "{kernel}/{stride}/{dilation}: {g} vs {want}"
+                        );
+                    }
+                }
+            }
         }
     }
 

@@ -114,7 +114,10 @@ impl Server {
             if cancelled >= 1.0 && ready["active_requests"] == 0 {
                 return;
             }
-            assert!(std::time::Instant::now() < deadline, "not cancelled: {ready}");
+            assert!(
+                std::time::Instant::now() < deadline,
+                "not cancelled: {ready}"
+            );
             tokio::time::sleep(std::time::Duration::from_millis(50)).await;
         }
     }

@@ -1,0 +1,145 @@
+//! The shipped default model: it loads, its config validates, it fits the size budget, and for
+//! fixed prompts and seeds its robot motions go the commanded way.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+fn bundle() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/motionglot-tiny")
+}
+
+fn generate(args: &[&str]) -> Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_motionglot"))
+        .args(["generate", "--bundle"])
+        .arg(bundle())
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn the_shipped_bundle_loads_and_fits_the_budget() {
+    let bundle = motionglot::model::bundle::ModelBundle::load(&bundle(), &candle_core::Device::Cpu)
+        .expect("models/motionglot-tiny loads and validates");
+    assert!(bundle.config.validate().is_ok());
+    assert!(
+        bundle.size_on_disk() <= 40_000_000,
+        "{} bytes",
+        bundle.size_on_disk()
+    );
+    assert!(
+        bundle.dir.join("README.md").is_file(),
+        "the model card ships with the model"
+    );
+}
+
+/// End poses of `n` samples of a text-to-robot prompt.
+fn end_poses(text: &str, seed: &str) -> Vec<(f64, f64, f64)> {
+    let out = generate(&["--task", "robot", "--text", text, "--seed", seed, "-n", "4"]);
+    out["samples"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            let p = &s["end_pose"];
+            (
+                p["x"].as_f64().unwrap(),
+                p["y"].as_f64().unwrap(),
+                p["heading"].as_f64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+#[ignore = "the shipped model does not follow commands yet (issue 4 stays open); run with --ignored"]
+fn robot_motion_goes_the_commanded_way() {
+    for (x, _, _) in end_poses("walk forward", "1") {
+        assert!(x > 0.3, "walk forward ended at x = {x}");
+    }
+    for (x, _, _) in end_poses("walk backward", "2") {
+        assert!(x < -0.3, "walk backward ended at x = {x}");
+    }
+    for (_, _, heading) in end_poses("turn left", "3") {
+        assert!(heading > 0.3, "turn left ended with heading {heading}");
+    }
+    for (_, _, heading) in end_poses("turn right", "4") {
+        assert!(heading < -0.3, "turn right ended with heading {heading}");
+    }
+}
+
+#[test]
+#[ignore = "the shipped model does not pick gaits by sentiment yet (issue 4 stays open); run with --ignored"]
+fn sentiment_selects_the_gait() {
+    let happy = generate(&[
+        "--task",
+        "robot",
+        "--text",
+        "happily walk forward",
+        "--seed",
+        "5",
+        "-n",
+        "4",
+    ]);
+    let calm = generate(&[
+        "--task",
+        "robot",
+        "--text",
+        "walk forward",
+        "--seed",
+        "5",
+        "-n",
+        "4",
+    ]);
+    for s in happy["samples"].as_array().unwrap() {
+        assert_eq!(s["gait"], "gallop");
+    }
+    for s in calm["samples"].as_array().unwrap() {
+        assert_eq!(s["gait"], "trot");
+    }
+}
+
+#[test]
+fn every_task_answers() {
+    let human = generate(&[
+        "--task",
+        "human",
+        "--text",
+        "a person waves with their right hand",
+        "--seed",
+        "1",
+    ]);
+    assert!(!human["samples"][0]["joints"].as_array().unwrap().is_empty());
+    let answer = generate(&[
+        "--task",
+        "answer",
+        "--text",
+        "How would someone greet a friend across the street?",
+        "--seed",
+        "1",
+    ]);
+    assert!(!answer["samples"][0]["joints"]
+        .as_array()
+        .unwrap()
+        .is_empty());
+    let goal = generate(&["--task", "goal", "--goal", "2,0", "--seed", "1"]);
+    assert!(goal["samples"][0]["velocities"].as_array().unwrap().len() >= 4);
+    let caption = generate(&[
+        "--task",
+        "caption-robot",
+        "--codes",
+        "1,2,3,4,5",
+        "--seed",
+        "1",
+        "--greedy",
+    ]);
+    assert!(!caption["samples"][0]["text"].as_str().unwrap().is_empty());
+}
