@@ -204,13 +204,6 @@ fn caption_pb(s: CaptionSample) -> pb::CaptionSample {
     }
 }
 
-fn pick<T>(samples: Vec<Sample>, f: impl Fn(Sample) -> Option<T>) -> Result<Vec<T>, Status> {
-    samples
-        .into_iter()
-        .map(|s| f(s).ok_or_else(|| Status::internal("unexpected sample kind")))
-        .collect()
-}
-
 impl MotionGlotService {
     async fn run(
         &self,
@@ -242,7 +235,7 @@ impl MotionGlotService {
             task: task.name().into(),
             seed: f.seed,
             stats: Some(stats_pb(&f.stats)),
-            samples: pick(f.samples, |s| match s {
+            samples: samples_of(f.samples, |s| match s {
                 Sample::Robot(r) => Some(robot_sample_pb(r)),
                 _ => None,
             })?,
@@ -261,7 +254,7 @@ impl MotionGlotService {
             task: task.name().into(),
             seed: f.seed,
             stats: Some(stats_pb(&f.stats)),
-            samples: pick(f.samples, |s| match s {
+            samples: samples_of(f.samples, |s| match s {
                 Sample::Human(h) => Some(human_sample_pb(h)),
                 _ => None,
             })?,
@@ -287,7 +280,7 @@ impl MotionGlotService {
             seed: f.seed,
             input_tokens,
             stats: Some(stats_pb(&f.stats)),
-            samples: pick(f.samples, |s| match s {
+            samples: samples_of(f.samples, |s| match s {
                 Sample::Caption(c) => Some(caption_pb(c)),
                 _ => None,
             })?,

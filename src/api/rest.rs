@@ -5,7 +5,6 @@ use std::convert::Infallible;
 use std::sync::Arc;
 use std::time::Duration;
 
-use axum::extract::rejection::JsonRejection;
 use axum::extract::{FromRequest, Request, State};
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::sse::{Event, KeepAlive, Sse};
@@ -39,24 +38,9 @@ impl<T: serde::de::DeserializeOwned> FromRequest<Arc<AppState>> for ValidJson<T>
     async fn from_request(req: Request, state: &Arc<AppState>) -> Result<Self, Self::Rejection> {
         match Json::<T>::from_request(req, state).await {
             Ok(Json(value)) => Ok(ValidJson(value)),
-            Err(rejection) => Err(reject(rejection, state.body_limit)),
+            Err(rejection) => Err(ApiError::from_rejection(rejection, state.body_limit)),
         }
     }
-}
-
-fn reject(rejection: JsonRejection, limit: usize) -> ApiError {
-    ApiError::from_rejection(rejection, limit)
-}
-
-/// Samples of one kind, or an internal error if the engine answered another kind.
-fn samples_of<T>(
-    samples: Vec<Sample>,
-    pick: impl Fn(Sample) -> Option<T>,
-) -> Result<Vec<T>, ApiError> {
-    samples
-        .into_iter()
-        .map(|s| pick(s).ok_or_else(|| ApiError::Internal("unexpected sample kind".into())))
-        .collect()
 }
 
 /// Server-sent events of a streaming request: `admitted`, `tokens`, `chunk`, then `done` with

@@ -216,3 +216,14 @@ pub fn robot_motion_input(
         _ => return Err(invalid("give exactly one of velocities or tokens")),
     })
 }
+
+/// Samples of one kind, or an internal error if the engine answered another kind.
+pub fn samples_of<T>(
+    samples: Vec<Sample>,
+    pick: impl Fn(Sample) -> Option<T>,
+) -> Result<Vec<T>, ApiError> {
+    samples
+        .into_iter()
+        .map(|s| pick(s).ok_or_else(|| ApiError::Internal("unexpected sample kind".into())))
+        .collect()
+}
