@@ -18,6 +18,8 @@ VQ_HUMAN_STEPS=${VQ_HUMAN_STEPS:-400}
 VQ_HUMAN_TOTAL=${VQ_HUMAN_TOTAL:-1200}
 VQ_ROBOT_STEPS=${VQ_ROBOT_STEPS:-400}
 GPT_STEPS=${GPT_STEPS:-800}
+# The GPT then continues (resumed, new cosine horizon) to this many steps.
+GPT_TOTAL=${GPT_TOTAL:-6000}
 RESUME=${RESUME:-1}
 
 resume_flag=()
@@ -56,6 +58,11 @@ wait "$robot_pid"
   --batch 16 --lr 1e-3 --warmup 50 --n-layer 4 --n-embd 192 --n-head 6 --n-positions 256 \
   --text-vocab 1024 --val-every 200 --val-per-task 32 --checkpoint-every 100 --seed "$SEED" "${resume_flag[@]}" \
   > "$WORK/logs/gpt.json" 2> "$WORK/logs/gpt.log"
+"$BIN" train gpt --data "$WORK/data" --human-vqvae "$WORK/ckpt/vq-human" \
+  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt" --steps "$GPT_TOTAL" \
+  --batch 16 --lr 1e-3 --warmup 50 --n-layer 4 --n-embd 192 --n-head 6 --n-positions 256 \
+  --text-vocab 1024 --val-every 500 --val-per-task 32 --checkpoint-every 100 --seed "$SEED" --resume \
+  > "$WORK/logs/gpt-resume.json" 2> "$WORK/logs/gpt-resume.log"
 
 "$BIN" train export --checkpoint "$WORK/ckpt/gpt" --out "$OUT"
 echo "trained in $(( $(date +%s) - start )) s; bundle: $OUT" >&2

@@ -20,7 +20,7 @@
 //!
 //! # Model
 //!
-//! Standardised input (train mean and spread) → [`ClassifierConfig::hidden`] ReLU →
+//! Standardised input (train mean and spread, the spread floored at 0.01) → [`ClassifierConfig::hidden`] ReLU →
 //! [`ClassifierConfig::embedding`] ReLU (the features) → 14 action logits, trained full-batch
 //! with AdamW on a softmax cross-entropy whose target spreads its mass evenly over the
 //! sample's actions (a two-action composition is half one, half the other). Weights start
@@ -54,6 +54,12 @@ const RIGHT_HIP: usize = 2;
 const LEFT_SHOULDER: usize = 16;
 const RIGHT_SHOULDER: usize = 17;
 const CAP: f32 = 1e4;
+/// Least spread a feature is standardised by. The synthetic skeleton is rigid, so some
+/// features (spine offsets, standing pelvis height) barely vary in training (spread ~1e-6);
+/// dividing by that turned a generated motion's millimetre deviations into z-scores of
+/// thousands and swamped every other feature. The features are in metres, seconds and
+/// radians, and a hundredth of those is finer than anything that tells actions apart.
+const SPREAD_FLOOR: f32 = 0.01;
 
 /// The class index of an action kind (its position in [`ActionKind::ALL`]).
 pub fn class_index(kind: ActionKind) -> usize {
@@ -481,14 +487,7 @@ fn fit_scaler(examples: &[Example]) -> (Vec<f32>, Vec<f32>) {
     }
     let std = var
         .iter()
-        .map(|v| {
-            let s = v.sqrt();
-            if s > 1e-6 {
-                s as f32
-            } else {
-                1.0
-            }
-        })
+        .map(|v| (v.sqrt() as f32).max(SPREAD_FLOOR))
         .collect();
     (mean.into_iter().map(|m| m as f32).collect(), std)
 }
@@ -533,6 +532,22 @@ mod tests {
         bad[3] = [f32::NAN, f32::INFINITY, 1e30];
         let f = joint_features(&[bad, pose], 20.0);
         assert!(f.iter().all(|x| x.is_finite() && x.abs() <= CAP));
+    }
+
+    #[test]
+    fn a_feature_constant_in_training_does_not_swamp_the_input() {
+        let example = |shift: f32, label: usize| Example {
+            features: (0..FEATURE_DIM)
+                .map(|k| if k == 0 { 0.93 } else { shift + k as f32 * 1e-3 })
+                .collect(),
+            labels: vec![label],
+        };
+        let (mean, std) = fit_scaler(&[example(0.0, 0), example(1.0, 1)]);
+        assert_eq!(std[0], SPREAD_FLOOR);
+        // A 1 mm deviation from the constant is a tenth of the floor, not a z-score of 1000.
+        let z = (0.931 - mean[0]) / std[0];
+        assert!((z - 0.1).abs() < 1e-3, "{z}");
+        assert!((std[1] - 0.5).abs() < 1e-6);
     }
 
     #[test]
