@@ -4,7 +4,8 @@
 //! What each task measures (details in the submodules):
 //!
 //! - **text → robot**: one sample per prompt (the sample's first caption, top-k 50 sampling).
-//!   Direction adherence ([`robot_checks`]); back-translation BLEU@1/@4 and ROUGE-L: the
+//!   Direction adherence ([`robot_checks`]: on the reference's step spans, and with free
+//!   timing); back-translation BLEU@1/@4 and ROUGE-L: the
 //!   generated motion captioned by the bundle itself (robot captioning, greedy) against all of
 //!   the prompt's captions; Diversity of the [`robot_checks::robot_features`] summaries,
 //!   standardised by the real prompts' trajectories, for generated and real motions; MMod
@@ -58,7 +59,7 @@ use report::{
     CaptionReport, ClassifierReport, EvalReport, GaitReport, GoalReport, HumanReport, Settings,
     TextToRobotReport,
 };
-use robot_checks::{check_program, robot_features};
+use robot_checks::{check_program, follows_in_some_timing, robot_features};
 use runner::{run_jobs, Job, Outcome};
 
 #[derive(Debug, thiserror::Error)]
@@ -388,6 +389,8 @@ fn text_to_robot(cx: &Context, data: &EvalData) -> (TextToRobotReport, GaitRepor
         .collect();
     let mut failed = 0;
     let (mut follows, mut real_follows) = (0, 0);
+    let (mut follows_free, mut real_follows_free) = (0, 0);
+    let frames_per_token = cx.bundle.config.motion.frames_per_token;
     let (mut gait_hits, mut gallop_answers, mut gallop_hits, mut gallop_prompts) = (0, 0, 0, 0);
     let mut generated_features = Vec::new();
     let mut real_features = Vec::new();
@@ -405,6 +408,12 @@ fn text_to_robot(cx: &Context, data: &EvalData) -> (TextToRobotReport, GaitRepor
         {
             real_follows += 1;
         }
+        real_follows_free += usize::from(follows_in_some_timing(
+            &prompt.program,
+            &prompt.velocities,
+            cx.fps,
+            frames_per_token,
+        ));
         real_features.push(robot_features(&prompt.velocities, cx.fps));
         let wanted = gait_of(prompt.program.gait);
         gallop_prompts += usize::from(wanted == Gait::Gallop);
@@ -421,6 +430,12 @@ fn text_to_robot(cx: &Context, data: &EvalData) -> (TextToRobotReport, GaitRepor
             cx.fps,
         );
         follows += usize::from(check.follows);
+        follows_free += usize::from(follows_in_some_timing(
+            &prompt.program,
+            &velocities,
+            cx.fps,
+            frames_per_token,
+        ));
         gait_hits += usize::from(sample.gait == Some(wanted));
         if sample.gait == Some(Gait::Gallop) {
             gallop_answers += 1;
@@ -496,6 +511,8 @@ fn text_to_robot(cx: &Context, data: &EvalData) -> (TextToRobotReport, GaitRepor
         failed,
         direction_adherence: percent(follows, n),
         real_direction_adherence: percent(real_follows, n),
+        direction_adherence_free_timing: percent(follows_free, n),
+        real_direction_adherence_free_timing: percent(real_follows_free, n),
         back_translation_bleu1: scaled(bleu.map(|b| b.at(1))),
         back_translation_bleu4: scaled(bleu.map(|b| b.at(4))),
         back_translation_rouge_l: scaled(corpus_rouge_l(&candidates, &references)),
@@ -809,6 +826,10 @@ mod tests {
         let report = evaluate(&bundle, &data, &options).unwrap();
         assert_eq!(report.text_to_robot.prompts, 4);
         assert_eq!(report.text_to_robot.real_direction_adherence, Some(100.0));
+        assert_eq!(
+            report.text_to_robot.real_direction_adherence_free_timing,
+            Some(100.0)
+        );
         assert_eq!(report.text_to_robot.mmod_prompts, 2);
         assert_eq!(report.goal.samples, report.goal.cells * 3);
         assert!(report.goal.cells >= 1);

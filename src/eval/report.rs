@@ -58,6 +58,10 @@ pub struct TextToRobotReport {
     pub direction_adherence: Option<f64>,
     /// The same rule on the real trajectories of the prompts.
     pub real_direction_adherence: Option<f64>,
+    /// % of samples that perform every step in order with spans of their own timing
+    /// ([`super::robot_checks::follows_in_some_timing`]).
+    pub direction_adherence_free_timing: Option<f64>,
+    pub real_direction_adherence_free_timing: Option<f64>,
     /// Back-translation: the generated motion captioned by the model vs the references.
     pub back_translation_bleu1: Option<f64>,
     pub back_translation_bleu4: Option<f64>,
@@ -213,6 +217,14 @@ impl EvalReport {
                 "Direction adherence % ↑",
                 r.direction_adherence,
                 r.real_direction_adherence,
+                None,
+                1,
+            ),
+            row(
+                "Text → robot",
+                "Direction adherence, free timing % ↑",
+                r.direction_adherence_free_timing,
+                r.real_direction_adherence_free_timing,
                 None,
                 1,
             ),

@@ -24,13 +24,21 @@
 //! | arc, circle | `side·dθ > A` and `s > L` (a full circle ends where it began, so its travel is the odometer's) |
 //! | stop | `hypot(dx, dy) <= `[`MAX_STOP_TRAVEL_M`] and `|dθ| <= `[`MAX_STOP_TURN_RAD`] |
 //!
-//! A motion follows its program when every step passes. Amounts (metres, degrees) and paces
+//! A motion follows its program when every step passes.
+//!
+//! # Free timing
+//!
+//! [`follows_in_some_timing`] asks the same rule table whether the motion performs the steps
+//! in order with spans of its own choosing (on token boundaries; a stop at least half its
+//! requested time): a motion that walks faster and turns slower than the reference is still
+//! doing what the command says. Both rates are reported; the span-aligned one is the
+//! stricter. Amounts (metres, degrees) and paces
 //! are not checked: this measures direction, not accuracy. Real test trajectories pass
 //! (see the tests), so the reference value is 100 %.
 
 use serde::Serialize;
 
-use crate::data::{FrameSpan, RobotProgram, Side, StepMotion};
+use crate::data::{Amount, FrameSpan, RobotProgram, Side, Step, StepMotion};
 use crate::motion::robot::{integrate, BodyVelocity, Pose2};
 
 /// Least displacement (m) that counts as moving in a direction.
@@ -109,6 +117,73 @@ fn side_sign(side: Option<Side>) -> f64 {
     }
 }
 
+/// A motion integrated once, so that any frame span can be measured in O(1).
+struct Trajectory {
+    /// Pose at the start of each frame and after the last (`frames + 1` poses); `None` when
+    /// the velocities are not finite.
+    poses: Option<Vec<Pose2>>,
+    /// Forward odometer (m) at the start of each frame and after the last.
+    odometer: Vec<f64>,
+}
+
+/// What a frame span of a motion did, in the body frame at the span's start.
+#[derive(Debug, Clone, Copy)]
+struct SpanMeasure {
+    forward_m: f64,
+    left_m: f64,
+    turn_rad: f64,
+    odometer_m: f64,
+}
+
+impl Trajectory {
+    fn new(velocities: &[BodyVelocity], fps: f32) -> Self {
+        let poses = integrate(velocities, fps, Pose2::default())
+            .ok()
+            .map(|path| std::iter::once(Pose2::default()).chain(path).collect());
+        let mut odometer = Vec::with_capacity(velocities.len() + 1);
+        odometer.push(0.0);
+        let mut total = 0.0;
+        for v in velocities {
+            total += f64::from(v.forward) / f64::from(fps);
+            odometer.push(total);
+        }
+        Self { poses, odometer }
+    }
+
+    fn frames(&self) -> usize {
+        self.odometer.len() - 1
+    }
+
+    /// NaN measurements when the motion is not finite or the span is out of range.
+    fn measure(&self, start: usize, end: usize) -> SpanMeasure {
+        let poses = self.poses.as_ref();
+        let (Some(a), Some(b)) = (
+            poses.and_then(|p| p.get(start)),
+            poses.and_then(|p| p.get(end)),
+        ) else {
+            return SpanMeasure {
+                forward_m: f64::NAN,
+                left_m: f64::NAN,
+                turn_rad: f64::NAN,
+                odometer_m: f64::NAN,
+            };
+        };
+        let (dx, dy) = (f64::from(b.x - a.x), f64::from(b.y - a.y));
+        let (sin, cos) = f64::from(a.heading).sin_cos();
+        SpanMeasure {
+            forward_m: cos * dx + sin * dy,
+            left_m: -sin * dx + cos * dy,
+            turn_rad: f64::from(b.heading - a.heading),
+            odometer_m: self.odometer[end] - self.odometer[start],
+        }
+    }
+
+    fn passes(&self, motion: StepMotion, start: usize, end: usize) -> bool {
+        let m = self.measure(start, end);
+        step_passes(motion, m.forward_m, m.left_m, m.turn_rad, m.odometer_m)
+    }
+}
+
 /// Checks a motion against a program (see the module documentation). Non-finite velocities
 /// fail every step.
 pub fn check_program(
@@ -118,15 +193,7 @@ pub fn check_program(
     velocities: &[BodyVelocity],
     fps: f32,
 ) -> ProgramCheck {
-    let path = integrate(velocities, fps, Pose2::default()).ok();
-    let pose_at = |frame: usize| -> Option<Pose2> {
-        let path = path.as_ref()?;
-        if frame == 0 {
-            Some(Pose2::default())
-        } else {
-            path.get(frame - 1).copied()
-        }
-    };
+    let trajectory = Trajectory::new(velocities, fps);
     let spans = step_spans(
         spans,
         reference_frames,
@@ -138,41 +205,74 @@ pub fn check_program(
         .iter()
         .zip(spans)
         .map(|(step, (start, end))| {
-            let (forward_m, left_m, turn_rad) = match (pose_at(start), pose_at(end)) {
-                (Some(a), Some(b)) => {
-                    let (dx, dy) = (f64::from(b.x - a.x), f64::from(b.y - a.y));
-                    let (sin, cos) = f64::from(a.heading).sin_cos();
-                    (
-                        cos * dx + sin * dy,
-                        -sin * dx + cos * dy,
-                        f64::from(b.heading - a.heading),
-                    )
-                }
-                _ => (f64::NAN, f64::NAN, f64::NAN),
-            };
-            let odometer_m = velocities
-                .get(start..end)
-                .unwrap_or_default()
-                .iter()
-                .map(|v| f64::from(v.forward))
-                .sum::<f64>()
-                / f64::from(fps);
+            let m = trajectory.measure(start, end);
             let motion = step.motion;
-            let passed = step_passes(motion, forward_m, left_m, turn_rad, odometer_m);
             StepCheck {
                 step: motion.step_type().label(),
                 start,
                 end,
-                forward_m,
-                left_m,
-                turn_rad,
-                odometer_m,
-                passed,
+                forward_m: m.forward_m,
+                left_m: m.left_m,
+                turn_rad: m.turn_rad,
+                odometer_m: m.odometer_m,
+                passed: trajectory.passes(motion, start, end),
             }
         })
         .collect();
     let follows = !steps.is_empty() && steps.iter().all(|s| s.passed);
     ProgramCheck { steps, follows }
+}
+
+/// The least frames the free-timing check gives a step: half its requested time for a stop
+/// (1 s when unspecified, the operator's habit), so that a pause in passing does not count
+/// as a stop; one token for any other step.
+fn least_step_frames(step: &Step, fps: f32, frames_per_token: usize) -> usize {
+    let token = frames_per_token.max(1);
+    match (step.motion, step.amount) {
+        (StepMotion::Stop, Amount::Seconds(seconds)) if seconds.is_finite() && seconds > 0.0 => {
+            ((seconds * fps * 0.5) as usize).max(token)
+        }
+        (StepMotion::Stop, _) => ((fps * 0.5) as usize).max(token),
+        _ => token,
+    }
+}
+
+/// Direction adherence with free timing: whether the motion performs the program's steps in
+/// order under *some* split into consecutive spans, the split points on token boundaries
+/// (every `frames_per_token` frames, and the last frame), each span at least
+/// [`least_step_frames`] long and passing the rule table. Unlike [`check_program`] it does
+/// not assume the reference's relative step durations, which a correct motion with other
+/// paces (the command rarely fixes them) does not share. Dynamic programming over the split
+/// points: O(steps x points²) span checks.
+pub fn follows_in_some_timing(
+    program: &RobotProgram,
+    velocities: &[BodyVelocity],
+    fps: f32,
+    frames_per_token: usize,
+) -> bool {
+    let trajectory = Trajectory::new(velocities, fps);
+    let frames = trajectory.frames();
+    if program.steps.is_empty() || frames == 0 || trajectory.poses.is_none() {
+        return false;
+    }
+    let mut points: Vec<usize> = (0..frames).step_by(frames_per_token.max(1)).collect();
+    points.push(frames);
+    // reachable[j]: the steps so far can end exactly at points[j].
+    let mut reachable = vec![false; points.len()];
+    reachable[0] = true;
+    for step in &program.steps {
+        let least = least_step_frames(step, fps, frames_per_token);
+        let mut next = vec![false; points.len()];
+        for (a, &start) in points.iter().enumerate().filter(|(a, _)| reachable[*a]) {
+            for (b, &end) in points.iter().enumerate().skip(a + 1) {
+                if !next[b] && end - start >= least && trajectory.passes(step.motion, start, end) {
+                    next[b] = true;
+                }
+            }
+        }
+        reachable = next;
+    }
+    reachable[points.len() - 1]
 }
 
 /// The rule table of the module documentation. NaN measurements fail every comparison.
@@ -346,6 +446,56 @@ mod tests {
     }
 
     #[test]
+    fn free_timing_accepts_other_paces_and_rejects_wrong_orders() {
+        let (program, spans) = program();
+        // Walks 1 m in 40 frames (slow), turns in 8 frames (fast), side-steps in 12: the
+        // reference spans (20/20/20 of 60) misplace the steps, free timing finds them.
+        let mut v = frames(40, BodyVelocity::new(0.5, 0.0, 0.0));
+        v.extend(frames(
+            8,
+            BodyVelocity::new(0.0, 0.0, std::f32::consts::FRAC_PI_2 / 0.4),
+        ));
+        v.extend(frames(12, BodyVelocity::new(0.0, -1.0, 0.0)));
+        assert!(!check_program(&program, &spans, 60, &v, 20.0).follows);
+        assert!(follows_in_some_timing(&program, &v, 20.0, 4));
+        // The same steps in another order, a missing step or no motion do not pass.
+        let mut swapped = frames(40, BodyVelocity::new(0.0, 0.0, 0.8));
+        swapped.extend(frames(20, BodyVelocity::new(1.0, 0.0, 0.0)));
+        swapped.extend(frames(12, BodyVelocity::new(0.0, -1.0, 0.0)));
+        assert!(!follows_in_some_timing(&program, &swapped, 20.0, 4));
+        assert!(!follows_in_some_timing(&program, &v[..48], 20.0, 4));
+        assert!(!follows_in_some_timing(&program, &[], 20.0, 4));
+        let nan = frames(60, BodyVelocity::new(f32::NAN, 0.0, 0.0));
+        assert!(!follows_in_some_timing(&program, &nan, 20.0, 4));
+    }
+
+    #[test]
+    fn a_stop_in_free_timing_must_last_half_its_time() {
+        let program = RobotProgram {
+            steps: vec![
+                step(StepMotion::Forward),
+                Step {
+                    motion: StepMotion::Stop,
+                    amount: Amount::Seconds(2.0),
+                    pace: Pace::Normal,
+                },
+                step(StepMotion::Forward),
+            ],
+            gait: Gait::Trot,
+        };
+        let walk = |n| frames(n, BodyVelocity::new(1.0, 0.0, 0.0));
+        let with_pause = |pause: usize| {
+            let mut v = walk(20);
+            v.extend(frames(pause, BodyVelocity::ZERO));
+            v.extend(walk(20));
+            v
+        };
+        // 2 s asked: a 1.2 s stop counts, a 0.4 s pause does not.
+        assert!(follows_in_some_timing(&program, &with_pause(24), 20.0, 4));
+        assert!(!follows_in_some_timing(&program, &with_pause(8), 20.0, 4));
+    }
+
+    #[test]
     fn unusable_spans_fall_back_to_equal_shares() {
         assert_eq!(
             step_spans(&[], 60, 30, 3),
@@ -390,6 +540,11 @@ mod tests {
             .iter()
             .map(|s| {
                 let c = check_program(&s.program, &s.spans, s.frames, &s.velocities, 20.0);
+                assert!(
+                    follows_in_some_timing(&s.program, &s.velocities, 20.0, 4),
+                    "{}",
+                    s.id
+                );
                 (s, c)
             })
             .filter(|(_, c)| !c.follows)
