@@ -11,6 +11,7 @@ use candle_core::Device;
 use clap::Args;
 
 use crate::data::DatasetSize;
+use crate::engine::sampling::SamplingParams;
 use crate::eval::classifier::ClassifierConfig;
 use crate::eval::data::DEFAULT_DATA_SEED;
 use crate::eval::{evaluate, parse_split, EvalData, EvalOptions};
@@ -60,6 +61,15 @@ pub struct EvalArgs {
     /// Full-batch training epochs of the action classifier.
     #[arg(long, default_value_t = 300)]
     classifier_epochs: usize,
+    /// Sampling temperature of the motions (captions are greedy).
+    #[arg(long, default_value_t = SamplingParams::default().temperature)]
+    temperature: f32,
+    /// Top-k of the motion sampling (0: off).
+    #[arg(long, default_value_t = 50)]
+    top_k: usize,
+    /// Top-p (nucleus) of the motion sampling.
+    #[arg(long, default_value_t = SamplingParams::default().top_p)]
+    top_p: f32,
     /// Sequences decoded together.
     #[arg(long, default_value_t = 64)]
     batch: usize,
@@ -91,6 +101,12 @@ fn execute(args: EvalArgs, out: &mut impl Write) -> anyhow::Result<()> {
         mmod_samples: args.mmod_samples,
         diversity_pairs: args.diversity_pairs,
         batch: args.batch,
+        sampling: SamplingParams {
+            temperature: args.temperature,
+            top_k: (args.top_k > 0).then_some(args.top_k),
+            top_p: args.top_p,
+            greedy: false,
+        },
         classifier: ClassifierConfig {
             epochs: args.classifier_epochs,
             seed: args.seed,
@@ -229,5 +245,7 @@ mod tests {
         assert!(run(parse(&["--bundle", m, "--mmod-samples", "1"])).is_err());
         assert!(run(parse(&["--bundle", m])).is_err());
         assert!(Cli::try_parse_from(["eval", "--goal-cells", "-3"]).is_err());
+        assert!(run(parse(&["--bundle", m, "--temperature", "0"])).is_err());
+        assert!(run(parse(&["--bundle", m, "--top-p", "1.5"])).is_err());
     }
 }

@@ -85,6 +85,8 @@ pub struct EvalOptions {
     pub diversity_pairs: usize,
     /// Sequences decoded together.
     pub batch: usize,
+    /// How motions are sampled (captions are always greedy).
+    pub sampling: SamplingParams,
     pub classifier: ClassifierConfig,
     /// Progress lines on stderr.
     pub progress: bool,
@@ -101,6 +103,7 @@ impl Default for EvalOptions {
             mmod_samples: 20,
             diversity_pairs: 300,
             batch: 64,
+            sampling: SamplingParams::default(),
             classifier: ClassifierConfig::default(),
             progress: false,
         }
@@ -118,6 +121,9 @@ impl EvalOptions {
         }
         if self.batch == 0 {
             return invalid("batch must be at least 1");
+        }
+        if let Err(e) = self.sampling.validate() {
+            return Err(EvalError::Invalid(format!("sampling: {e}")));
         }
         if self.classifier.epochs == 0 {
             return invalid("the classifier needs at least one epoch");
@@ -149,6 +155,22 @@ enum Phase {
 
 fn phase_seed(seed: u64, phase: Phase, index: usize) -> u64 {
     sample_seed(sample_seed(seed, phase as usize), index)
+}
+
+fn describe_sampling(p: &SamplingParams) -> String {
+    if p.greedy {
+        return "greedy".to_owned();
+    }
+    let top_k = p.top_k.map_or("off".to_owned(), |k| k.to_string());
+    let defaults = if *p == SamplingParams::default() {
+        " (the service's defaults)"
+    } else {
+        ""
+    };
+    format!(
+        "top-k {top_k}, top-p {}, temperature {}{defaults}",
+        p.top_p, p.temperature
+    )
 }
 
 fn percent(hits: usize, total: usize) -> Option<f64> {
@@ -294,8 +316,10 @@ pub fn evaluate(
         mmod_samples: options.mmod_samples,
         diversity_pairs: options.diversity_pairs,
         batch: options.batch,
-        sampling: "motions: top-k 50, temperature 1 (the bundle's defaults); captions: greedy"
-            .to_owned(),
+        sampling: format!(
+            "motions: {}; captions: greedy",
+            describe_sampling(&options.sampling)
+        ),
         seconds: started.elapsed().as_secs_f64(),
     };
     Ok(EvalReport {
@@ -369,7 +393,7 @@ fn text_to_robot(cx: &Context, data: &EvalData) -> (TextToRobotReport, GaitRepor
         input: TaskInput::Text(text.to_owned()),
         samples,
         seed: phase_seed(cx.options.seed, phase, i),
-        sampling: SamplingParams::default(),
+        sampling: cx.options.sampling,
     };
     let text = |s: &crate::data::RobotSample| {
         s.captions
@@ -566,7 +590,7 @@ fn goal_reaching(cx: &Context, data: &EvalData) -> GoalReport {
             input: TaskInput::GoalCell(cell),
             samples: per_cell,
             seed: phase_seed(cx.options.seed, Phase::Goal, i),
-            sampling: SamplingParams::default(),
+            sampling: cx.options.sampling,
         })
         .collect();
     let results = cx.run(&jobs, "goal reaching");
@@ -649,7 +673,7 @@ fn human_task(
         input: TaskInput::Text(p.text.clone()),
         samples,
         seed: phase_seed(cx.options.seed, phase, i),
-        sampling: SamplingParams::default(),
+        sampling: cx.options.sampling,
     };
     let jobs: Vec<Job> = prompts
         .iter()
