@@ -538,7 +538,13 @@ mod tests {
     fn a_feature_constant_in_training_does_not_swamp_the_input() {
         let example = |shift: f32, label: usize| Example {
             features: (0..FEATURE_DIM)
-                .map(|k| if k == 0 { 0.93 } else { shift + k as f32 * 1e-3 })
+                .map(|k| {
+                    if k == 0 {
+                        0.93
+                    } else {
+                        shift + k as f32 * 1e-3
+                    }
+                })
                 .collect(),
             labels: vec![label],
         };

@@ -56,8 +56,8 @@ use data::spread_indices;
 pub use data::EvalData;
 use metrics::{corpus_bleu, corpus_rouge_l, diversity, fid, mmod, tokenize, Standardizer};
 use report::{
-    CaptionReport, ClassifierReport, EvalReport, GaitReport, GoalReport, HumanReport, Settings,
-    TextToRobotReport,
+    AdherenceGroup, CaptionReport, ClassifierReport, EvalReport, GaitReport, GoalReport,
+    HumanReport, Settings, TextToRobotReport,
 };
 use robot_checks::{check_program, follows_in_some_timing, robot_features};
 use runner::{run_jobs, Job, Outcome};
@@ -374,6 +374,23 @@ fn train_classifier(
     Ok(ActionClassifier::train(&examples, config)?)
 }
 
+#[derive(Debug, Clone, Copy, Default)]
+struct PhrasingGroup {
+    prompts: usize,
+    follows: usize,
+    follows_free: usize,
+}
+
+impl PhrasingGroup {
+    fn report(&self) -> AdherenceGroup {
+        AdherenceGroup {
+            prompts: self.prompts,
+            direction_adherence: percent(self.follows, self.prompts),
+            direction_adherence_free_timing: percent(self.follows_free, self.prompts),
+        }
+    }
+}
+
 fn mmod_prompt_count(cx: &Context, prompts: usize) -> usize {
     if cx.options.mmod_samples < 2 {
         0
@@ -411,9 +428,19 @@ fn text_to_robot(cx: &Context, data: &EvalData) -> (TextToRobotReport, GaitRepor
         .into_iter()
         .map(|mut o| o.pop().unwrap_or_else(|| Err("no sample".into())))
         .collect();
+    let novel_templates = crate::data::robot_text::held_out_templates();
+    let novel_phrasing = |s: &crate::data::RobotSample| {
+        s.captions.first().is_some_and(|c| {
+            c.templates
+                .iter()
+                .any(|t| novel_templates.contains(&t.as_str()))
+        })
+    };
     let mut failed = 0;
     let (mut follows, mut real_follows) = (0, 0);
     let (mut follows_free, mut real_follows_free) = (0, 0);
+    // [seen phrasings, novel phrasings]: prompts, span-aligned hits, free-timing hits.
+    let mut by_phrasing = [PhrasingGroup::default(); 2];
     let frames_per_token = cx.bundle.config.motion.frames_per_token;
     let (mut gait_hits, mut gallop_answers, mut gallop_hits, mut gallop_prompts) = (0, 0, 0, 0);
     let mut generated_features = Vec::new();
@@ -439,6 +466,8 @@ fn text_to_robot(cx: &Context, data: &EvalData) -> (TextToRobotReport, GaitRepor
             frames_per_token,
         ));
         real_features.push(robot_features(&prompt.velocities, cx.fps));
+        let group = &mut by_phrasing[usize::from(novel_phrasing(prompt))];
+        group.prompts += 1;
         let wanted = gait_of(prompt.program.gait);
         gallop_prompts += usize::from(wanted == Gait::Gallop);
         let Ok(Sample::Robot(sample)) = outcome else {
@@ -453,13 +482,11 @@ fn text_to_robot(cx: &Context, data: &EvalData) -> (TextToRobotReport, GaitRepor
             &velocities,
             cx.fps,
         );
+        let free = follows_in_some_timing(&prompt.program, &velocities, cx.fps, frames_per_token);
         follows += usize::from(check.follows);
-        follows_free += usize::from(follows_in_some_timing(
-            &prompt.program,
-            &velocities,
-            cx.fps,
-            frames_per_token,
-        ));
+        follows_free += usize::from(free);
+        group.follows += usize::from(check.follows);
+        group.follows_free += usize::from(free);
         gait_hits += usize::from(sample.gait == Some(wanted));
         if sample.gait == Some(Gait::Gallop) {
             gallop_answers += 1;
@@ -536,6 +563,8 @@ fn text_to_robot(cx: &Context, data: &EvalData) -> (TextToRobotReport, GaitRepor
         direction_adherence: percent(follows, n),
         real_direction_adherence: percent(real_follows, n),
         direction_adherence_free_timing: percent(follows_free, n),
+        seen_phrasing: by_phrasing[0].report(),
+        novel_phrasing: by_phrasing[1].report(),
         real_direction_adherence_free_timing: percent(real_follows_free, n),
         back_translation_bleu1: scaled(bleu.map(|b| b.at(1))),
         back_translation_bleu4: scaled(bleu.map(|b| b.at(4))),
@@ -853,6 +882,11 @@ mod tests {
         assert_eq!(
             report.text_to_robot.real_direction_adherence_free_timing,
             Some(100.0)
+        );
+        let r = &report.text_to_robot;
+        assert_eq!(
+            r.seen_phrasing.prompts + r.novel_phrasing.prompts,
+            r.prompts
         );
         assert_eq!(report.text_to_robot.mmod_prompts, 2);
         assert_eq!(report.goal.samples, report.goal.cells * 3);

@@ -49,6 +49,14 @@ pub struct ClassifierReport {
     pub classes: Vec<&'static str>,
 }
 
+/// Direction adherence over a subset of the text-to-robot prompts.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AdherenceGroup {
+    pub prompts: usize,
+    pub direction_adherence: Option<f64>,
+    pub direction_adherence_free_timing: Option<f64>,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TextToRobotReport {
     pub prompts: usize,
@@ -62,6 +70,11 @@ pub struct TextToRobotReport {
     /// ([`super::robot_checks::follows_in_some_timing`]).
     pub direction_adherence_free_timing: Option<f64>,
     pub real_direction_adherence_free_timing: Option<f64>,
+    /// The prompts whose caption uses only phrasings seen in training (their step
+    /// transitions may still be new) ...
+    pub seen_phrasing: AdherenceGroup,
+    /// ... and those with a test-only phrasing (a synonym never seen in training).
+    pub novel_phrasing: AdherenceGroup,
     /// Back-translation: the generated motion captioned by the model vs the references.
     pub back_translation_bleu1: Option<f64>,
     pub back_translation_bleu4: Option<f64>,
@@ -201,6 +214,16 @@ impl EvalReport {
                 cell(self.classifier.train_accuracy, 1)
             ),
             format!("sampling: {}", s.sampling),
+            format!(
+                "text-to-robot direction adherence by phrasing (span-aligned / free timing): \
+                 seen phrasings {} prompts, {} / {} %; test-only phrasings {} prompts, {} / {} %",
+                r.seen_phrasing.prompts,
+                cell(r.seen_phrasing.direction_adherence, 1),
+                cell(r.seen_phrasing.direction_adherence_free_timing, 1),
+                r.novel_phrasing.prompts,
+                cell(r.novel_phrasing.direction_adherence, 1),
+                cell(r.novel_phrasing.direction_adherence_free_timing, 1),
+            ),
             format!(
                 "failed samples: robot {}, goal {}, human {}, Q&A {}, human captions {}, robot captions {}",
                 r.failed, g.failed, h.failed, q.failed, ch.failed, cr.failed
