@@ -56,8 +56,8 @@ use data::spread_indices;
 pub use data::EvalData;
 use metrics::{corpus_bleu, corpus_rouge_l, diversity, fid, mmod, tokenize, Standardizer};
 use report::{
-    AdherenceGroup, CaptionReport, ClassifierReport, EvalReport, GaitReport, GoalReport,
-    HumanReport, Settings, TextToRobotReport,
+    AccuracyGroup, AdherenceGroup, CaptionReport, ClassifierReport, EvalReport, GaitReport,
+    GoalReport, HumanReport, Settings, TextToRobotReport,
 };
 use robot_checks::{check_program, follows_in_some_timing, robot_features};
 use runner::{run_jobs, Job, Outcome};
@@ -247,28 +247,32 @@ pub fn evaluate(
     let classifier = train_classifier(data, &options.classifier)?;
     let (text_to_robot, gait) = text_to_robot(&cx, data);
     let goal = goal_reaching(&cx, data);
+    let novel = |templates: &[String], held_out: &[&str]| {
+        templates.iter().any(|t| held_out.contains(&t.as_str()))
+    };
+    let human_held_out = crate::data::human_text::held_out_templates();
     let human_prompts: Vec<HumanPrompt> = spread_indices(data.human.len(), options.limit)
         .into_iter()
         .map(|i| {
             let s = &data.human[i];
+            let caption = s.captions.first();
             HumanPrompt {
-                text: s
-                    .captions
-                    .first()
-                    .map(|c| c.text.clone())
-                    .unwrap_or_default(),
+                text: caption.map(|c| c.text.clone()).unwrap_or_default(),
+                novel_phrasing: caption.is_some_and(|c| novel(&c.templates, &human_held_out)),
                 labels: s.actions.iter().map(|a| class_index(a.kind())).collect(),
                 features: &s.features,
             }
         })
         .collect();
     let text_to_human = human_task(&cx, &classifier, &human_prompts, Task::Human)?;
+    let question_held_out = crate::data::questions::held_out_templates();
     let answer_prompts: Vec<HumanPrompt> = spread_indices(data.questions.len(), options.limit)
         .into_iter()
         .map(|i| {
             let s = &data.questions[i];
             HumanPrompt {
                 text: s.question.clone(),
+                novel_phrasing: novel(&s.templates, &question_held_out),
                 labels: vec![class_index(s.action.kind())],
                 features: &s.features,
             }
@@ -673,6 +677,8 @@ fn goal_reaching(cx: &Context, data: &EvalData) -> GoalReport {
 
 struct HumanPrompt<'a> {
     text: String,
+    /// The text uses a test-only phrasing (a synonym never seen in training).
+    novel_phrasing: bool,
     labels: Vec<usize>,
     /// The real motion's HumanML3D features.
     features: &'a [f32],
@@ -722,11 +728,24 @@ fn human_task(
         .collect();
     let failed = prompts.len() - generated.len();
     let classified = classifier.classify(generated.iter().map(|(_, f)| f.as_slice()))?;
-    let hits = generated
+    let correct: Vec<usize> = generated
         .iter()
         .zip(&classified)
         .filter(|((i, _), c)| set_match(&c.scores, &prompts[*i].labels))
-        .count();
+        .map(|((i, _), _)| *i)
+        .collect();
+    let hits = correct.len();
+    let group = |novel: bool| {
+        let prompts_in = prompts.iter().filter(|p| p.novel_phrasing == novel).count();
+        let hits_in = correct
+            .iter()
+            .filter(|&&i| prompts[i].novel_phrasing == novel)
+            .count();
+        AccuracyGroup {
+            prompts: prompts_in,
+            accuracy: percent(hits_in, prompts_in),
+        }
+    };
     let real: Vec<(usize, Vec<f32>)> = prompts
         .iter()
         .enumerate()
@@ -768,6 +787,8 @@ fn human_task(
         samples: prompts.len(),
         failed,
         accuracy: percent(hits, prompts.len()),
+        seen_phrasing: group(false),
+        novel_phrasing: group(true),
         real_accuracy: percent(real_hits, real.len()),
         fid: fid(&gen_embeddings, &real_embeddings),
         diversity: cx.diversity(&gen_embeddings, salt),

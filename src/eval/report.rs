@@ -49,6 +49,13 @@ pub struct ClassifierReport {
     pub classes: Vec<&'static str>,
 }
 
+/// Action accuracy over a subset of the text-to-human or Q&A prompts.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AccuracyGroup {
+    pub prompts: usize,
+    pub accuracy: Option<f64>,
+}
+
 /// Direction adherence over a subset of the text-to-robot prompts.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AdherenceGroup {
@@ -124,6 +131,10 @@ pub struct HumanReport {
     pub failed: usize,
     /// % of generated motions the classifier assigns the prompt's action(s).
     pub accuracy: Option<f64>,
+    /// The same over the prompts with only phrasings seen in training, and over those with
+    /// a test-only phrasing.
+    pub seen_phrasing: AccuracyGroup,
+    pub novel_phrasing: AccuracyGroup,
     /// The same on the prompts' real motions.
     pub real_accuracy: Option<f64>,
     /// Between classifier features of generated and real motions.
@@ -223,6 +234,19 @@ impl EvalReport {
                 r.novel_phrasing.prompts,
                 cell(r.novel_phrasing.direction_adherence, 1),
                 cell(r.novel_phrasing.direction_adherence_free_timing, 1),
+            ),
+            format!(
+                "action accuracy by phrasing: text to human: seen phrasings {} prompts, {} %; \
+                 test-only phrasings {} prompts, {} %; Q&A: seen {} prompts, {} %; test-only {} \
+                 prompts, {} %",
+                h.seen_phrasing.prompts,
+                cell(h.seen_phrasing.accuracy, 1),
+                h.novel_phrasing.prompts,
+                cell(h.novel_phrasing.accuracy, 1),
+                q.seen_phrasing.prompts,
+                cell(q.seen_phrasing.accuracy, 1),
+                q.novel_phrasing.prompts,
+                cell(q.novel_phrasing.accuracy, 1),
             ),
             format!(
                 "failed samples: robot {}, goal {}, human {}, Q&A {}, human captions {}, robot captions {}",
