@@ -60,7 +60,6 @@ fn end_poses(text: &str, seed: &str) -> Vec<(f64, f64, f64)> {
 }
 
 #[test]
-#[ignore = "the shipped model does not follow commands yet (issue 4 stays open); run with --ignored"]
 fn robot_motion_goes_the_commanded_way() {
     for (x, _, _) in end_poses("walk forward", "1") {
         assert!(x > 0.3, "walk forward ended at x = {x}");
@@ -77,7 +76,6 @@ fn robot_motion_goes_the_commanded_way() {
 }
 
 #[test]
-#[ignore = "the shipped model does not pick gaits by sentiment yet (issue 4 stays open); run with --ignored"]
 fn sentiment_selects_the_gait() {
     let happy = generate(&[
         "--task",
