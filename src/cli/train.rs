@@ -17,7 +17,7 @@ use crate::model::vocabulary::VocabLayout;
 use crate::model::vqvae::{Activation, VqVaeConfig};
 use crate::motion::robot::{velocities_to_flat, GoalGrid};
 use crate::train::corpus::{self, corpus_texts, motion_tokenizer, task_sequences, train_bpe};
-use crate::train::gpt::{self, GptSetup, GptTrainOptions};
+use crate::train::gpt::{self, GoalInit, GptSetup, GptTrainOptions};
 use crate::train::vqvae::{self, MotionSet, VqTrainOptions};
 
 #[derive(Subcommand)]
@@ -132,6 +132,10 @@ pub struct GptArgs {
     /// Validation sequences per task.
     #[arg(long, default_value_t = 48)]
     val_per_task: usize,
+    /// Initial goal-cell token embeddings of a fresh run: random or grid (a Fourier encoding
+    /// of the cell centre).
+    #[arg(long, value_enum, default_value_t = GoalInit::Random)]
+    goal_init: GoalInit,
     #[arg(long)]
     quiet: bool,
 }
@@ -326,6 +330,7 @@ fn train_gpt(args: GptArgs) -> anyhow::Result<()> {
         checkpoint_every: args.checkpoint_every,
         log_every: args.log_every,
         val_per_task: args.val_per_task,
+        goal_init: args.goal_init,
         quiet: args.quiet,
     };
     let report = gpt::train_gpt(&setup, &train, &val, &opts, &args.out, args.resume)?;

@@ -30,6 +30,7 @@ use super::{
 use crate::model::bundle::{BundleConfig, BundleParts, GPT_FILE};
 use crate::model::gpt2::Gpt2;
 use crate::model::template::Task;
+use crate::motion::robot::GoalGrid;
 
 pub const STATE_FILE: &str = "train_state.json";
 /// Sequences drawn per pool, in batches.
@@ -57,8 +58,25 @@ pub struct GptTrainOptions {
     pub log_every: usize,
     /// Validation sequences per task, at most.
     pub val_per_task: usize,
+    /// How a fresh run initialises the goal-cell token embeddings.
+    #[serde(default)]
+    pub goal_init: GoalInit,
     #[serde(skip)]
     pub quiet: bool,
+}
+
+/// Initial goal-cell token embeddings of a fresh run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum GoalInit {
+    /// Independent random rows, like every other token.
+    #[default]
+    Random,
+    /// A Fourier encoding of the cell centre (x and y at wavelengths from twice the grid's
+    /// size down to two cells), so that nearby cells start alike: each of the 784 tokens is
+    /// seen only a few dozen times in training, and independent rows must each learn where
+    /// their cell is.
+    Grid,
 }
 
 impl Default for GptTrainOptions {
@@ -74,6 +92,7 @@ impl Default for GptTrainOptions {
             checkpoint_every: 250,
             log_every: 25,
             val_per_task: 48,
+            goal_init: GoalInit::Random,
             quiet: false,
         }
     }
@@ -255,6 +274,59 @@ fn check_sequences(seqs: &[Sequence], config: &BundleConfig, what: &str) -> anyh
     Ok(())
 }
 
+/// The [`GoalInit::Grid`] rows `[cells, n_embd]`: per wavelength `λ`, `sin` and `cos` of
+/// `2πx/λ` and of `2πy/λ` at the cell centre, scaled to the random rows' spread (0.02).
+fn goal_grid_rows(grid: &GoalGrid, n_embd: usize) -> anyhow::Result<Vec<f32>> {
+    let bands = (n_embd / 4).max(1);
+    let longest = 2.0 * f64::from(grid.size_m());
+    let shortest = 2.0 * f64::from(grid.cell_m());
+    let wavelength = |k: usize| {
+        let t = if bands > 1 {
+            k as f64 / (bands - 1) as f64
+        } else {
+            0.0
+        };
+        longest * (shortest / longest).powf(t)
+    };
+    // sin/cos entries have RMS 1/sqrt(2).
+    let scale = 0.02 * std::f64::consts::SQRT_2;
+    let mut rows = Vec::with_capacity(grid.cell_count() as usize * n_embd);
+    for cell in 0..grid.cell_count() {
+        let (x, y) = grid.cell_center(cell)?;
+        let mut row = vec![0f32; n_embd];
+        for (i, value) in row.iter_mut().enumerate() {
+            let (band, part) = (i / 4 % bands, i % 4);
+            let coordinate = if part < 2 { f64::from(x) } else { f64::from(y) };
+            let phase = std::f64::consts::TAU * coordinate / wavelength(band);
+            let v = if part % 2 == 0 {
+                phase.sin()
+            } else {
+                phase.cos()
+            };
+            *value = (scale * v) as f32;
+        }
+        rows.extend(row);
+    }
+    Ok(rows)
+}
+
+/// Overwrites the goal-token rows of the (tied) embedding matrix with [`goal_grid_rows`].
+fn init_goal_rows(varmap: &VarMap, config: &BundleConfig) -> anyhow::Result<()> {
+    let vars = lock_vars(varmap)?;
+    let wte = vars
+        .get("wte.weight")
+        .context("the model has no wte.weight to initialise goal tokens in")?;
+    let goal = &config.vocabulary.goal;
+    let n_embd = config.gpt.n_embd;
+    let rows = goal_grid_rows(&config.goal_grid, n_embd)?;
+    let goal_rows = Tensor::from_vec(rows, (goal.count as usize, n_embd), wte.device())?;
+    let before = wte.narrow(0, 0, goal.start as usize)?;
+    let after_start = goal.end() as usize;
+    let after = wte.narrow(0, after_start, wte.dim(0)? - after_start)?;
+    wte.set(&Tensor::cat(&[&before, &goal_rows, &after], 0)?)?;
+    Ok(())
+}
+
 /// Trains (or, with `resume` and a checkpoint in `out`, continues) the GPT-2 of `setup`.
 pub fn train_gpt(
     setup: &GptSetup,
@@ -306,6 +378,9 @@ pub fn train_gpt(
             ("wpe.weight", _) => Init::Normal(0.01),
             _ => Init::Normal(0.02),
         })?;
+        if opts.goal_init == GoalInit::Grid {
+            init_goal_rows(&varmap, &setup.config)?;
+        }
         GptState {
             kind: "gpt".into(),
             step: 0,
@@ -516,6 +591,69 @@ mod tests {
             quiet: true,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn grid_goal_rows_make_neighbouring_cells_alike() {
+        let grid = GoalGrid::default();
+        let n = 192;
+        let rows = goal_grid_rows(&grid, n).unwrap();
+        assert_eq!(rows.len(), grid.cell_count() as usize * n);
+        let row = |c: u32| &rows[c as usize * n..(c as usize + 1) * n];
+        let cosine = |a: &[f32], b: &[f32]| {
+            let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+            let norm = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            dot / (norm(a) * norm(b))
+        };
+        let side = grid.side();
+        let centre = side / 2 * side + side / 2;
+        let (next, far) = (
+            cosine(row(centre), row(centre + 1)),
+            cosine(row(centre), row(0)),
+        );
+        assert!(
+            next > 0.6 && far < next - 0.3,
+            "neighbour {next}, far {far}"
+        );
+        // The random rows' spread.
+        let rms = (rows.iter().map(|x| x * x).sum::<f32>() / rows.len() as f32).sqrt();
+        assert!((rms - 0.02).abs() < 2e-3, "{rms}");
+    }
+
+    #[test]
+    fn grid_goal_init_sets_only_the_goal_rows() {
+        let (setup, seqs) = setup();
+        let dir = tempfile::tempdir().unwrap();
+        let opts = GptTrainOptions {
+            goal_init: GoalInit::Grid,
+            ..options(1)
+        };
+        train_gpt(&setup, &seqs, &seqs, &opts, dir.path(), false).unwrap();
+        let bundle = crate::model::bundle::ModelBundle::load(dir.path(), &Device::Cpu).unwrap();
+        let config = &bundle.config;
+        let goal = &config.vocabulary.goal;
+        let tensors =
+            candle_core::safetensors::load(dir.path().join(GPT_FILE), &Device::Cpu).unwrap();
+        let wte = tensors
+            .iter()
+            .find(|(k, _)| k.ends_with("wte.weight"))
+            .map(|(_, v)| v.clone())
+            .unwrap();
+        let expected = goal_grid_rows(&config.goal_grid, config.gpt.n_embd).unwrap();
+        let got: Vec<f32> = wte
+            .narrow(0, goal.start as usize, goal.count as usize)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        // One optimiser step moves the rows a little, not away from the encoding.
+        let diff = got
+            .iter()
+            .zip(&expected)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(diff < 0.01, "{diff}");
     }
 
     #[test]
