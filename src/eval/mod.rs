@@ -3,7 +3,8 @@
 //!
 //! What each task measures (details in the submodules):
 //!
-//! - **text → robot**: one sample per prompt (the sample's first caption, top-k 50 sampling).
+//! - **text → robot**: one sample per prompt (the sample's first caption; motions are sampled
+//!   with [`EvalOptions::sampling`], by default the service's top-k 50).
 //!   Direction adherence ([`robot_checks`]: on the reference's step spans, and with free
 //!   timing); back-translation BLEU@1/@4 and ROUGE-L: the
 //!   generated motion captioned by the bundle itself (robot captioning, greedy) against all of
@@ -173,6 +174,11 @@ fn describe_sampling(p: &SamplingParams) -> String {
     )
 }
 
+/// Whether a text built from `templates` uses one of the split's test-only phrasings.
+fn uses_held_out_phrasing(templates: &[String], held_out: &[&str]) -> bool {
+    templates.iter().any(|t| held_out.contains(&t.as_str()))
+}
+
 fn percent(hits: usize, total: usize) -> Option<f64> {
     (total > 0).then(|| 100.0 * hits as f64 / total as f64)
 }
@@ -247,9 +253,6 @@ pub fn evaluate(
     let classifier = train_classifier(data, &options.classifier)?;
     let (text_to_robot, gait) = text_to_robot(&cx, data);
     let goal = goal_reaching(&cx, data);
-    let novel = |templates: &[String], held_out: &[&str]| {
-        templates.iter().any(|t| held_out.contains(&t.as_str()))
-    };
     let human_held_out = crate::data::human_text::held_out_templates();
     let human_prompts: Vec<HumanPrompt> = spread_indices(data.human.len(), options.limit)
         .into_iter()
@@ -258,7 +261,8 @@ pub fn evaluate(
             let caption = s.captions.first();
             HumanPrompt {
                 text: caption.map(|c| c.text.clone()).unwrap_or_default(),
-                novel_phrasing: caption.is_some_and(|c| novel(&c.templates, &human_held_out)),
+                novel_phrasing: caption
+                    .is_some_and(|c| uses_held_out_phrasing(&c.templates, &human_held_out)),
                 labels: s.actions.iter().map(|a| class_index(a.kind())).collect(),
                 features: &s.features,
             }
@@ -272,7 +276,7 @@ pub fn evaluate(
             let s = &data.questions[i];
             HumanPrompt {
                 text: s.question.clone(),
-                novel_phrasing: novel(&s.templates, &question_held_out),
+                novel_phrasing: uses_held_out_phrasing(&s.templates, &question_held_out),
                 labels: vec![class_index(s.action.kind())],
                 features: &s.features,
             }
@@ -434,11 +438,9 @@ fn text_to_robot(cx: &Context, data: &EvalData) -> (TextToRobotReport, GaitRepor
         .collect();
     let novel_templates = crate::data::robot_text::held_out_templates();
     let novel_phrasing = |s: &crate::data::RobotSample| {
-        s.captions.first().is_some_and(|c| {
-            c.templates
-                .iter()
-                .any(|t| novel_templates.contains(&t.as_str()))
-        })
+        s.captions
+            .first()
+            .is_some_and(|c| uses_held_out_phrasing(&c.templates, &novel_templates))
     };
     let mut failed = 0;
     let (mut follows, mut real_follows) = (0, 0);
