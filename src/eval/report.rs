@@ -131,12 +131,12 @@ pub struct HumanReport {
     pub failed: usize,
     /// % of generated motions the classifier assigns the prompt's action(s).
     pub accuracy: Option<f64>,
-    /// The same over the prompts with only phrasings seen in training, and over those with
+    /// The same on the prompts' real motions.
+    pub real_accuracy: Option<f64>,
+    /// `accuracy` over the prompts with only phrasings seen in training, and over those with
     /// a test-only phrasing.
     pub seen_phrasing: AccuracyGroup,
     pub novel_phrasing: AccuracyGroup,
-    /// The same on the prompts' real motions.
-    pub real_accuracy: Option<f64>,
     /// Between classifier features of generated and real motions.
     pub fid: Option<f64>,
     pub diversity: Option<f64>,
