@@ -10,10 +10,16 @@ paths:
     get:
       tags:
       - service
-      summary: 'Liveness: the process is up.'
+      summary: 'Liveness: the model thread is running (503 once it stopped: restart the process).'
       operationId: live
       responses:
         '200':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HealthResponse'
+        '503':
+          description: The model thread stopped
           content:
             application/json:
               schema:
@@ -103,6 +109,13 @@ paths:
                 $ref: '#/components/schemas/ErrorBody'
         '429':
           description: The queue is full
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -164,6 +177,13 @@ paths:
                 $ref: '#/components/schemas/ErrorBody'
         '429':
           description: The queue is full
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -225,6 +245,13 @@ paths:
                 $ref: '#/components/schemas/ErrorBody'
         '429':
           description: The queue is full
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -298,6 +325,13 @@ paths:
                 $ref: '#/components/schemas/ErrorBody'
         '429':
           description: The queue is full
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -359,6 +393,13 @@ paths:
                 $ref: '#/components/schemas/ErrorBody'
         '429':
           description: The queue is full
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:
@@ -420,6 +461,13 @@ paths:
                 $ref: '#/components/schemas/ErrorBody'
         '429':
           description: The queue is full
+          headers:
+            Retry-After:
+              schema:
+                type: integer
+                format: int32
+                minimum: 0
+              description: Seconds to wait before retrying
           content:
             application/json:
               schema:

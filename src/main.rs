@@ -1,7 +1,11 @@
+//! The `motionglot` binary: logging set-up, then the command line.
+
 use std::process::ExitCode;
 
 use clap::Parser;
-use motionglot::cli::LogFormat;
+mod cli;
+
+use cli::LogFormat;
 
 fn main() -> ExitCode {
     // candle attaches a backtrace to every error when RUST_BACKTRACE is set, which buries the
@@ -9,7 +13,7 @@ fn main() -> ExitCode {
     if std::env::var_os("RUST_LIB_BACKTRACE").is_none() {
         std::env::set_var("RUST_LIB_BACKTRACE", "0");
     }
-    let cli = motionglot::cli::Cli::parse();
+    let cli = cli::Cli::parse();
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let logs = tracing_subscriber::fmt()
@@ -19,7 +23,7 @@ fn main() -> ExitCode {
         LogFormat::Json => logs.json().with_current_span(true).init(),
         LogFormat::Text => logs.init(),
     }
-    match motionglot::cli::run(cli) {
+    match cli::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
             eprintln!("error: {error:#}");

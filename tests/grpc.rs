@@ -7,16 +7,16 @@ mod common;
 use std::time::{Duration, Instant};
 
 use common::Server;
-use motionglot::api::grpc::pb;
-use pb::motion_glot_client::MotionGlotClient;
+use motionglot_server::grpc::pb;
+use pb::motion_glot_service_client::MotionGlotServiceClient;
 use pb::stream_robot_motion_request::Command;
 use serde_json::Value;
 use tonic::Code;
 
-type Client = MotionGlotClient<tonic::transport::Channel>;
+type Client = MotionGlotServiceClient<tonic::transport::Channel>;
 
 async fn connect(server: &Server) -> Client {
-    MotionGlotClient::connect(server.grpc.clone())
+    MotionGlotServiceClient::connect(server.grpc.clone())
         .await
         .unwrap()
 }
@@ -47,7 +47,10 @@ fn stream_request(
 async fn collect(
     client: &mut Client,
     request: pb::StreamRobotMotionRequest,
-) -> (Vec<(Duration, pb::VelocityChunk)>, Option<tonic::Status>) {
+) -> (
+    Vec<(Duration, pb::StreamRobotMotionResponse)>,
+    Option<tonic::Status>,
+) {
     let started = Instant::now();
     let mut stream = client
         .stream_robot_motion(request)
@@ -64,7 +67,7 @@ async fn collect(
     }
 }
 
-fn frames(chunks: &[(Duration, pb::VelocityChunk)]) -> Vec<[f32; 3]> {
+fn frames(chunks: &[(Duration, pb::StreamRobotMotionResponse)]) -> Vec<[f32; 3]> {
     chunks
         .iter()
         .filter(|(_, c)| !c.r#final)
@@ -72,7 +75,7 @@ fn frames(chunks: &[(Duration, pb::VelocityChunk)]) -> Vec<[f32; 3]> {
         .collect()
 }
 
-fn assert_final_zero(chunks: &[(Duration, pb::VelocityChunk)]) {
+fn assert_final_zero(chunks: &[(Duration, pb::StreamRobotMotionResponse)]) {
     let (_, last) = chunks.last().expect("at least the final chunk");
     assert!(last.r#final, "the stream must end with a final chunk");
     assert!(!last.frames.is_empty());
@@ -89,7 +92,7 @@ async fn stream_equals_unary_and_starts_early() {
     let mut client = connect(&server).await;
     let started = Instant::now();
     let unary = client
-        .generate_robot_motion(pb::RobotMotionRequest {
+        .generate_robot_motion(pb::GenerateRobotMotionRequest {
             text: "walk forward, then turn left".into(),
             options: options(21, 100),
             ..Default::default()
@@ -118,7 +121,7 @@ async fn stream_equals_unary_and_starts_early() {
         );
     }
     // Chunks are one token (4 frames, 0.2 s) each, numbered, timed and posed.
-    let body: Vec<&pb::VelocityChunk> = chunks
+    let body: Vec<&pb::StreamRobotMotionResponse> = chunks
         .iter()
         .map(|(_, c)| c)
         .filter(|c| !c.r#final)
@@ -155,7 +158,7 @@ async fn realtime_pacing_holds_its_schedule() {
     .await;
     assert!(status.is_none(), "{status:?}");
     assert_final_zero(&chunks);
-    let body: Vec<&(Duration, pb::VelocityChunk)> =
+    let body: Vec<&(Duration, pb::StreamRobotMotionResponse)> =
         chunks.iter().filter(|(_, c)| !c.r#final).collect();
     assert!(body.len() >= 8, "{} chunks", body.len());
     let t0 = body[0].0;
@@ -192,7 +195,7 @@ async fn goal_streams_and_clamps_to_the_requested_limits() {
     let (chunks, status) = collect(&mut client, request).await;
     assert!(status.is_none(), "{status:?}");
     assert_final_zero(&chunks);
-    let body: Vec<&pb::VelocityChunk> = chunks
+    let body: Vec<&pb::StreamRobotMotionResponse> = chunks
         .iter()
         .map(|(_, c)| c)
         .filter(|c| !c.r#final)
@@ -215,8 +218,8 @@ async fn unary_calls_cover_every_task() {
     let server = Server::start(&[]);
     let mut client = connect(&server).await;
     let goal = client
-        .reach_goal(pb::RobotGoalRequest {
-            target: Some(pb::robot_goal_request::Target::Cell(400)),
+        .reach_goal(pb::ReachGoalRequest {
+            target: Some(pb::reach_goal_request::Target::Cell(400)),
             options: options(1, 20),
         })
         .await
@@ -224,7 +227,7 @@ async fn unary_calls_cover_every_task() {
         .into_inner();
     assert_eq!(goal.samples[0].goal.unwrap().cell, 400);
     let human = client
-        .generate_human_motion(pb::HumanMotionRequest {
+        .generate_human_motion(pb::GenerateHumanMotionRequest {
             text: "a person waves".into(),
             include_features: true,
             options: options(2, 10),
@@ -237,7 +240,7 @@ async fn unary_calls_cover_every_task() {
     assert_eq!(h.frames[0].joints.len(), 22);
     assert_eq!(h.features.len(), 263 * h.frames.len());
     let answer = client
-        .answer_question(pb::HumanAnswerRequest {
+        .answer_question(pb::AnswerQuestionRequest {
             question: "How do you greet a friend?".into(),
             options: options(3, 10),
             ..Default::default()
@@ -247,8 +250,8 @@ async fn unary_calls_cover_every_task() {
         .into_inner();
     assert_eq!(answer.task, "answer");
     let caption = client
-        .caption_robot_motion(pb::RobotCaptionRequest {
-            motion: Some(pb::robot_caption_request::Motion::Velocities(
+        .caption_robot_motion(pb::CaptionRobotMotionRequest {
+            motion: Some(pb::caption_robot_motion_request::Motion::Velocities(
                 pb::Velocities {
                     frames: vec![
                         pb::Velocity {
@@ -267,10 +270,12 @@ async fn unary_calls_cover_every_task() {
         .into_inner();
     assert_eq!(caption.input_tokens.len(), 3);
     let caption = client
-        .caption_human_motion(pb::HumanCaptionRequest {
-            motion: Some(pb::human_caption_request::Motion::Tokens(pb::Tokens {
-                tokens: vec![1, 2, 3],
-            })),
+        .caption_human_motion(pb::CaptionHumanMotionRequest {
+            motion: Some(pb::caption_human_motion_request::Motion::Tokens(
+                pb::Tokens {
+                    tokens: vec![1, 2, 3],
+                },
+            )),
             options: options(5, 8),
         })
         .await
@@ -283,12 +288,13 @@ async fn unary_calls_cover_every_task() {
 async fn invalid_requests_get_invalid_argument() {
     let server = Server::start(&[]);
     let mut client = connect(&server).await;
-    let code =
-        |r: Result<tonic::Response<pb::RobotMotionResponse>, tonic::Status>| r.unwrap_err().code();
+    let code = |r: Result<tonic::Response<pb::GenerateRobotMotionResponse>, tonic::Status>| {
+        r.unwrap_err().code()
+    };
     assert_eq!(
         code(
             client
-                .generate_robot_motion(pb::RobotMotionRequest {
+                .generate_robot_motion(pb::GenerateRobotMotionRequest {
                     text: " ".into(),
                     ..Default::default()
                 })
@@ -299,7 +305,7 @@ async fn invalid_requests_get_invalid_argument() {
     assert_eq!(
         code(
             client
-                .generate_robot_motion(pb::RobotMotionRequest {
+                .generate_robot_motion(pb::GenerateRobotMotionRequest {
                     text: "go".into(),
                     gait: 9,
                     ..Default::default()
@@ -308,8 +314,8 @@ async fn invalid_requests_get_invalid_argument() {
         ),
         Code::InvalidArgument
     );
-    let far = pb::RobotGoalRequest {
-        target: Some(pb::robot_goal_request::Target::Goal(pb::GoalPoint {
+    let far = pb::ReachGoalRequest {
+        target: Some(pb::reach_goal_request::Target::Goal(pb::GoalPoint {
             x: 9.0,
             y: 0.0,
         })),
@@ -318,7 +324,7 @@ async fn invalid_requests_get_invalid_argument() {
     let status = client.reach_goal(far).await.unwrap_err();
     assert_eq!(status.code(), Code::InvalidArgument);
     assert!(status.message().contains("outside"), "{}", status.message());
-    let too_many = pb::RobotMotionRequest {
+    let too_many = pb::GenerateRobotMotionRequest {
         text: "go".into(),
         options: Some(pb::GenerationOptions {
             n: Some(99),
@@ -360,10 +366,10 @@ async fn invalid_requests_get_invalid_argument() {
             .code(),
         Code::InvalidArgument
     );
-    let bad_tokens = pb::HumanCaptionRequest {
-        motion: Some(pb::human_caption_request::Motion::Tokens(pb::Tokens {
-            tokens: vec![512],
-        })),
+    let bad_tokens = pb::CaptionHumanMotionRequest {
+        motion: Some(pb::caption_human_motion_request::Motion::Tokens(
+            pb::Tokens { tokens: vec![512] },
+        )),
         options: None,
     };
     assert_eq!(
@@ -425,7 +431,7 @@ async fn a_slow_consumer_is_cut_off_without_hurting_others() {
         .connect()
         .await
         .unwrap();
-    let mut slow_client = MotionGlotClient::new(channel);
+    let mut slow_client = MotionGlotServiceClient::new(channel);
     let mut request = stream_request("walk forward for ten meters", 2, 101, pb::Pacing::Asap);
     request.options.as_mut().unwrap().min_tokens = Some(100);
     let mut slow = slow_client
@@ -464,7 +470,7 @@ async fn thirty_two_concurrent_streams_complete() {
     for seed in 0..32u64 {
         let grpc = server.grpc.clone();
         tasks.push(tokio::spawn(async move {
-            let mut client = MotionGlotClient::connect(grpc).await.unwrap();
+            let mut client = MotionGlotServiceClient::connect(grpc).await.unwrap();
             collect(
                 &mut client,
                 stream_request("walk backward", seed, 30, pb::Pacing::Asap),
@@ -512,7 +518,7 @@ async fn health_and_reflection_answer() {
         .await
         .unwrap();
     let mut health = tonic_health::pb::health_client::HealthClient::new(channel.clone());
-    for service in ["", "motionglot.v1.MotionGlot"] {
+    for service in ["", "motionglot.v1.MotionGlotService"] {
         let reply = health
             .check(tonic_health::pb::HealthCheckRequest {
                 service: service.into(),
@@ -545,7 +551,7 @@ async fn health_and_reflection_answer() {
     };
     let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
     assert!(
-        names.contains(&"motionglot.v1.MotionGlot".to_string()),
+        names.contains(&"motionglot.v1.MotionGlotService".to_string()),
         "{names:?}"
     );
     assert!(

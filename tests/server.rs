@@ -251,7 +251,7 @@ async fn invalid_requests_get_clear_errors() {
         (
             "/v1/robot/motion",
             json!({"text": "go", "options": {"max_tokens": 5000}}),
-            "max_new_tokens",
+            "max_tokens",
         ),
         (
             "/v1/robot/motion",

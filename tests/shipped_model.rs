@@ -27,8 +27,9 @@ fn generate(args: &[&str]) -> Value {
 
 #[test]
 fn the_shipped_bundle_loads_and_fits_the_budget() {
-    let bundle = motionglot::model::bundle::ModelBundle::load(&bundle(), &candle_core::Device::Cpu)
-        .expect("models/motionglot-tiny loads and validates");
+    let bundle =
+        motionglot_core::model::bundle::ModelBundle::load(&bundle(), &candle_core::Device::Cpu)
+            .expect("models/motionglot-tiny loads and validates");
     assert!(bundle.config.validate().is_ok());
     assert!(
         bundle.size_on_disk() <= 40_000_000,

@@ -6,9 +6,9 @@ use std::time::Instant;
 use clap::{Args, Subcommand};
 use serde_json::json;
 
-use super::{parse_list, print_json};
-use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
-use crate::model::gpt2::{Gpt2, KvCache, Outputs, SequenceStep};
+use super::print_json;
+use motionglot_core::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+use motionglot_core::model::gpt2::{Gpt2, KvCache, Outputs, SequenceStep};
 
 #[derive(Subcommand)]
 pub enum BenchCommand {
@@ -23,8 +23,8 @@ pub struct DecodeArgs {
     #[arg(long, default_value = DEFAULT_BUNDLE, env = "MOTIONGLOT_BUNDLE")]
     bundle: PathBuf,
     /// Batch sizes, comma separated.
-    #[arg(long, default_value = "1,8,32")]
-    batch: String,
+    #[arg(long, value_delimiter = ',', default_value = "1,8,32")]
+    batch: Vec<usize>,
     /// Decode steps timed per batch size.
     #[arg(long, default_value_t = 64)]
     new_tokens: usize,
@@ -47,10 +47,10 @@ pub fn run(command: BenchCommand) -> anyhow::Result<()> {
 fn decode(args: DecodeArgs) -> anyhow::Result<()> {
     let bundle =
         ModelBundle::load_with_dtype(&args.bundle, &candle_core::Device::Cpu, args.dtype.dtype())?;
-    let batches: Vec<usize> = parse_list(&args.batch, "--batch")?;
+    let batches = args.batch.clone();
     let motion_rows: Vec<u32> = bundle.template.legal_ids(
-        crate::model::template::Task::Goal,
-        crate::model::template::Phase::Rest,
+        motionglot_core::model::template::Task::Goal,
+        motionglot_core::model::template::Phase::Rest,
     );
     let head = bundle.gpt.head_rows(&motion_rows)?;
     for &batch in &batches {
@@ -81,7 +81,7 @@ fn time_decode(
     batch: usize,
     prompt_len: usize,
     steps: usize,
-    head: impl Fn(&candle_core::Tensor) -> Result<(), crate::model::gpt2::GptError>,
+    head: impl Fn(&candle_core::Tensor) -> Result<(), motionglot_core::model::gpt2::GptError>,
 ) -> anyhow::Result<f64> {
     let prompt: Vec<u32> = (0..prompt_len as u32).map(|i| 100 + i).collect();
     let mut caches: Vec<KvCache> = (0..batch).map(|_| model.new_cache()).collect();

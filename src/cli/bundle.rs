@@ -1,12 +1,15 @@
+//! `motionglot bundle`: random bundles for tests and benchmarks, import of real checkpoints, and
+//! a bundle's summary.
+
 use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
 use serde_json::json;
 
 use super::print_json;
-use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
-use crate::model::import::{import, ImportSources, VqVaeSource};
-use crate::model::presets::{random_bundle, Preset};
+use motionglot_core::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+use motionglot_core::model::import::{import, ImportSources, VqVaeSource};
+use motionglot_core::model::presets::{random_bundle, Preset};
 
 #[derive(Subcommand)]
 pub enum BundleCommand {

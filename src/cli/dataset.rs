@@ -1,11 +1,11 @@
-//! `motionglot dataset build`: the synthetic training sets (see `crate::data`).
+//! `motionglot dataset build`: the synthetic training sets (see `motionglot_lab::data`).
 
 use std::path::PathBuf;
 
 use clap::{Args, Subcommand};
 
 use super::print_json;
-use crate::data::{build_dataset, DatasetOptions, DatasetSize};
+use motionglot_lab::data::{build_dataset, DatasetOptions, DatasetSize};
 
 #[derive(Subcommand)]
 pub enum DatasetCommand {

@@ -1,4 +1,4 @@
-//! `motionglot eval`: measures a bundle on held-out synthetic data (see `crate::eval`).
+//! `motionglot eval`: measures a bundle on held-out synthetic data (see `motionglot_lab::eval`).
 //!
 //! Prints the settings and one markdown table (unless `--out-md` takes it), then the report
 //! as one line of JSON, always last on stdout; progress goes to stderr.
@@ -10,12 +10,12 @@ use anyhow::Context;
 use candle_core::Device;
 use clap::Args;
 
-use crate::data::DatasetSize;
-use crate::engine::sampling::SamplingParams;
-use crate::eval::classifier::ClassifierConfig;
-use crate::eval::data::DEFAULT_DATA_SEED;
-use crate::eval::{evaluate, parse_split, EvalData, EvalOptions};
-use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+use motionglot_core::engine::sampling::SamplingParams;
+use motionglot_core::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+use motionglot_lab::data::DatasetSize;
+use motionglot_lab::eval::classifier::ClassifierConfig;
+use motionglot_lab::eval::data::DEFAULT_DATA_SEED;
+use motionglot_lab::eval::{evaluate, parse_split, EvalData, EvalOptions};
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
@@ -115,7 +115,7 @@ fn execute(args: EvalArgs, out: &mut impl Write) -> anyhow::Result<()> {
         progress: !args.quiet,
     };
     options.validate()?;
-    let bundle = ModelBundle::load(&args.bundle, &Device::Cpu)?;
+    let bundle = std::sync::Arc::new(ModelBundle::load(&args.bundle, &Device::Cpu)?);
     let data = match &args.data {
         Some(dir) => EvalData::load(dir, split, args.classifier_samples)
             .with_context(|| format!("reading the dataset at {}", dir.display()))?,
@@ -164,16 +164,19 @@ mod tests {
     fn eval_runs_on_a_dataset_directory_and_writes_both_reports() {
         let dir = tempfile::tempdir().unwrap();
         let bundle = dir.path().join("bundle");
-        crate::model::presets::random_bundle(crate::model::presets::Preset::Tiny, 1)
-            .unwrap()
-            .write(&bundle)
-            .unwrap();
+        motionglot_core::model::presets::random_bundle(
+            motionglot_core::model::presets::Preset::Tiny,
+            1,
+        )
+        .unwrap()
+        .write(&bundle)
+        .unwrap();
         let data = dir.path().join("data");
-        let options = crate::data::DatasetOptions {
+        let options = motionglot_lab::data::DatasetOptions {
             seed: 4,
             size: DatasetSize::Tiny,
         };
-        crate::data::build_dataset(&options, &data, false).unwrap();
+        motionglot_lab::data::build_dataset(&options, &data, false).unwrap();
         let (json, md) = (dir.path().join("r.json"), dir.path().join("r.md"));
         let s = |p: &std::path::Path| p.to_str().unwrap().to_owned();
         let (b, d, j, m) = (s(&bundle), s(&data), s(&json), s(&md));

@@ -11,10 +11,10 @@ use clap::Args;
 use futures_util::StreamExt;
 use serde_json::json;
 
-use super::{parse_list, print_json};
-use crate::api::server::{serve, ServeOptions};
-use crate::engine::batcher::{Engine, EngineConfig};
-use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+use super::print_json;
+use motionglot_core::engine::batcher::{Engine, EngineConfig};
+use motionglot_core::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+use motionglot_server::server::{serve, ServeOptions};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Protocol {
@@ -37,8 +37,8 @@ pub struct LoadArgs {
     #[arg(long, default_value = DEFAULT_BUNDLE, env = "MOTIONGLOT_BUNDLE")]
     bundle: PathBuf,
     /// Concurrency levels, comma separated.
-    #[arg(long, default_value = "1,8,32")]
-    concurrency: String,
+    #[arg(long, value_delimiter = ',', default_value = "1,8,32")]
+    concurrency: Vec<usize>,
     /// Requests per level (default: 4 x concurrency, at least 8).
     #[arg(long)]
     requests: Option<usize>,
@@ -71,14 +71,14 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
 }
 
 async fn drive(args: LoadArgs) -> anyhow::Result<()> {
-    let levels: Vec<usize> = parse_list(&args.concurrency, "--concurrency")?;
+    let levels = args.concurrency.clone();
     let (base, bundle_name) = match &args.url {
         Some(url) => (url.trim_end_matches('/').to_string(), url.clone()),
         None => start_server(&args).await?,
     };
     let grpc = match args.protocol {
         Protocol::GrpcStream => Some(
-            crate::api::grpc::pb::motion_glot_client::MotionGlotClient::connect(base.clone())
+            motionglot_server::grpc::pb::motion_glot_service_client::MotionGlotServiceClient::connect(base.clone())
                 .await
                 .with_context(|| format!("connecting to {base}"))?,
         ),
@@ -190,7 +190,7 @@ async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
     let options = ServeOptions {
         http_addr: addr,
         grpc_addr: Some(grpc_addr),
-        stream: crate::api::grpc::StreamConfig::default(),
+        stream: motionglot_server::grpc::StreamConfig::default(),
         body_limit: 1 << 20,
         drain_delay: Duration::ZERO,
         shutdown_grace: Duration::from_secs(1),
@@ -290,14 +290,14 @@ async fn one_request(
 }
 
 async fn one_stream(
-    client: &mut crate::api::grpc::pb::motion_glot_client::MotionGlotClient<
+    client: &mut motionglot_server::grpc::pb::motion_glot_service_client::MotionGlotServiceClient<
         tonic::transport::Channel,
     >,
     text: &str,
     max_tokens: usize,
     seed: u64,
 ) -> anyhow::Result<Timing> {
-    use crate::api::grpc::pb;
+    use motionglot_server::grpc::pb;
     let started = Instant::now();
     let request = pb::StreamRobotMotionRequest {
         command: Some(pb::stream_robot_motion_request::Command::Text(

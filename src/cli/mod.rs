@@ -87,7 +87,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Openapi => {
             print!(
                 "{}",
-                crate::api::openapi::yaml().map_err(anyhow::Error::msg)?
+                motionglot_server::openapi::yaml().map_err(anyhow::Error::msg)?
             );
             Ok(())
         }
@@ -122,19 +122,4 @@ impl WeightDtype {
             WeightDtype::F16 => candle_core::DType::F16,
         }
     }
-}
-
-/// Parses `1,2,3` (spaces allowed).
-fn parse_list<T: std::str::FromStr>(text: &str, what: &str) -> anyhow::Result<Vec<T>>
-where
-    T::Err: std::fmt::Display,
-{
-    text.split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(|s| {
-            s.parse::<T>()
-                .map_err(|e| anyhow::anyhow!("{what}: {s:?} is not valid ({e})"))
-        })
-        .collect()
 }

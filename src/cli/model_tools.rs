@@ -8,15 +8,18 @@ use candle_core::{DType, Device, Tensor};
 use clap::{Args, Subcommand};
 use serde_json::json;
 
-use super::{parse_list, print_json};
-use crate::engine::generate::{generate as run_generation, GenerationRequest, MotionInput};
-use crate::engine::sampling::{Sampler, SamplingParams};
-use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE, GPT_FILE, MEAN_KEY, STD_KEY};
-use crate::model::gpt2::{load_hf_dir, Gpt2, Outputs, SequenceStep};
-use crate::model::template::{Gait, Task, TaskInput};
-use crate::model::vqvae::{Normalizer, VqVae, VqVaeConfig};
-use crate::motion::human::{self, Pose};
-use crate::motion::robot;
+use super::print_json;
+use motionglot_core::engine::generate::generate as run_generation;
+use motionglot_core::engine::output::TaskOutput;
+use motionglot_core::engine::request::{GenerationParams, Goal, MotionInput, TaskRequest};
+use motionglot_core::engine::sampling::{Sampler, SamplingParams};
+use motionglot_core::model::bundle::{ModelBundle, DEFAULT_BUNDLE, GPT_FILE, MEAN_KEY, STD_KEY};
+use motionglot_core::model::gpt2::{load_hf_dir, Gpt2, Outputs, SequenceStep};
+use motionglot_core::model::template::{Gait, Task};
+use motionglot_core::model::vqvae::{Normalizer, VqVae, VqVaeConfig};
+use motionglot_core::motion::human::{self, Pose};
+use motionglot_core::motion::robot;
+use motionglot_server::rest::types as wire;
 
 #[derive(Args)]
 pub struct SamplingArgs {
@@ -56,8 +59,8 @@ pub struct LmArgs {
     #[arg(long)]
     model: PathBuf,
     /// Prompt token ids, comma separated.
-    #[arg(long)]
-    ids: String,
+    #[arg(long, value_delimiter = ',', required = true)]
+    ids: Vec<u32>,
     #[arg(long, default_value_t = 16)]
     max_new_tokens: usize,
     #[command(flatten)]
@@ -73,10 +76,7 @@ fn load_lm(dir: &Path) -> anyhow::Result<Gpt2> {
 }
 
 pub fn lm(args: LmArgs) -> anyhow::Result<()> {
-    let prompt: Vec<u32> = parse_list(&args.ids, "--ids")?;
-    if prompt.is_empty() {
-        bail!("--ids needs at least one token id");
-    }
+    let prompt = args.ids;
     let params = args.sampling.params();
     params.validate()?;
     let model = load_lm(&args.model)?;
@@ -110,7 +110,8 @@ pub enum VqCommand {
         model: VqModelArgs,
         /// Codebook indices, comma separated.
         #[arg(long)]
-        codes: String,
+        #[arg(long, value_delimiter = ',', required = true)]
+        codes: Vec<u32>,
     },
     /// Features (.npy [T, D] float32) -> codes.
     Encode {
@@ -203,7 +204,6 @@ fn read_npy_f32(path: &Path, rank: usize) -> anyhow::Result<Tensor> {
 pub fn vq(command: VqCommand) -> anyhow::Result<()> {
     match command {
         VqCommand::Decode { model, codes } => {
-            let codes: Vec<u32> = parse_list(&codes, "--codes")?;
             let (vqvae, stats) = model.load()?;
             let mut features = vqvae.decode_codes(&codes)?;
             if let Some(stats) = stats {
@@ -275,14 +275,14 @@ pub struct GenerateArgs {
     #[arg(long)]
     text: Option<String>,
     /// Goal position "X,Y" in metres (x forward, y left of the start).
-    #[arg(long)]
-    goal: Option<String>,
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    goal: Option<Vec<f32>>,
     /// Goal cell id (instead of --goal).
     #[arg(long)]
     goal_cell: Option<u32>,
     /// Motion codes to caption, comma separated.
-    #[arg(long)]
-    codes: Option<String>,
+    #[arg(long, value_delimiter = ',')]
+    codes: Option<Vec<u32>>,
     /// Motion to caption as .npy: HumanML3D features [T, 263] or robot velocities [T, 3].
     #[arg(long)]
     features: Option<PathBuf>,
@@ -311,91 +311,104 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
     let task: Task = args.task.parse()?;
     let gait = args.gait.as_deref().map(str::parse::<Gait>).transpose()?;
     let bundle = ModelBundle::load(&args.bundle, &Device::Cpu)?;
-    let input = task_input(&bundle, task, &args)?;
     let seed = args.sampling.seed();
-    let request = GenerationRequest {
-        task,
-        input,
-        gait,
+    let params = GenerationParams {
         sampling: args.sampling.params(),
         seed,
         samples: args.samples,
         max_new_tokens: args.max_new_tokens,
         min_new_tokens: args.min_new_tokens,
     };
-    let samples = run_generation(&bundle, &request, args.include_features)?;
+    let need = |what: &str| anyhow::anyhow!("task {task} needs {what}");
+    let text = || args.text.clone().ok_or_else(|| need("--text"));
+    let samples = match task {
+        Task::Robot => {
+            run::<_, wire::RobotSample>(&bundle, TaskRequest::robot(text()?, gait, params), &args)?
+        }
+        Task::Goal => {
+            run::<_, wire::RobotSample>(&bundle, TaskRequest::goal(goal(&args)?, params), &args)?
+        }
+        Task::Human => {
+            run::<_, wire::HumanSample>(&bundle, TaskRequest::human(text()?, params), &args)?
+        }
+        Task::Answer => {
+            run::<_, wire::HumanSample>(&bundle, TaskRequest::answer(text()?, params), &args)?
+        }
+        Task::CaptionHuman | Task::CaptionRobot => {
+            let motion = motion_input(task, &args)?;
+            run::<_, wire::CaptionSample>(&bundle, TaskRequest::caption(motion, params), &args)?
+        }
+    };
     print_json(&json!({ "task": task, "seed": seed, "samples": samples }))
 }
 
-fn task_input(bundle: &ModelBundle, task: Task, args: &GenerateArgs) -> anyhow::Result<TaskInput> {
-    let need = |what: &str| anyhow::anyhow!("task {task} needs {what}");
-    Ok(match task {
-        Task::Robot | Task::Human | Task::Answer => {
-            TaskInput::Text(args.text.clone().ok_or_else(|| need("--text"))?)
-        }
-        Task::Goal => {
-            let grid = &bundle.config.goal_grid;
-            let cell = match (&args.goal, args.goal_cell) {
-                (Some(xy), None) => {
-                    let xy: Vec<f32> = parse_list(xy, "--goal")?;
-                    let [x, y] = xy[..] else {
-                        bail!("--goal takes X,Y")
-                    };
-                    grid.cell_of(x, y).with_context(|| {
-                        format!("goal ({x}, {y}) is outside the {} m grid", grid.size_m())
-                    })?
-                }
-                (None, Some(cell)) => cell,
-                _ => return Err(need("exactly one of --goal X,Y or --goal-cell")),
+/// Runs a request and converts its samples to the API's JSON form.
+fn run<T: TaskOutput, W: From<T> + serde::Serialize>(
+    bundle: &ModelBundle,
+    request: TaskRequest<T>,
+    args: &GenerateArgs,
+) -> anyhow::Result<serde_json::Value> {
+    let report = run_generation(bundle, request, args.include_features)?;
+    let samples: Vec<W> = report.samples.into_iter().map(W::from).collect();
+    Ok(serde_json::to_value(samples)?)
+}
+
+fn goal(args: &GenerateArgs) -> anyhow::Result<Goal> {
+    Ok(match (&args.goal, args.goal_cell) {
+        (Some(xy), None) => {
+            let [x, y] = xy[..] else {
+                bail!("--goal takes X,Y")
             };
-            TaskInput::GoalCell(cell)
+            Goal::Point { x, y }
         }
-        Task::CaptionHuman | Task::CaptionRobot => {
-            let human = task == Task::CaptionHuman;
-            let motion = match (&args.codes, &args.features, &args.joints) {
-                (Some(codes), None, None) => {
-                    let codes = parse_list(codes, "--codes")?;
-                    if human {
-                        MotionInput::HumanCodes(codes)
-                    } else {
-                        MotionInput::RobotCodes(codes)
-                    }
-                }
-                (None, Some(path), None) => {
-                    let flat = read_npy_f32(path, 2)?.flatten_all()?.to_vec1::<f32>()?;
-                    if human {
-                        MotionInput::HumanFeatures(flat)
-                    } else {
-                        MotionInput::RobotVelocities(robot::velocities_from_flat(&flat)?)
-                    }
-                }
-                (None, None, Some(path)) if human => {
-                    let x = read_npy_f32(path, 3)?;
-                    if x.dims()[1..] != [human::JOINT_COUNT, 3] {
-                        bail!(
-                            "{}: expected shape [T, 22, 3], got {:?}",
-                            path.display(),
-                            x.dims()
-                        );
-                    }
-                    let poses: Vec<Pose> = x
-                        .to_vec3::<f32>()?
-                        .into_iter()
-                        .map(|frame| {
-                            std::array::from_fn(|j| [frame[j][0], frame[j][1], frame[j][2]])
-                        })
-                        .collect();
-                    MotionInput::HumanJoints(poses)
-                }
-                _ => {
-                    return Err(need(if human {
-                        "exactly one of --codes, --features or --joints"
-                    } else {
-                        "exactly one of --codes or --features (velocities)"
-                    }))
-                }
-            };
-            crate::engine::generate::motion_to_input(bundle, motion)?
-        }
+        (None, Some(cell)) => Goal::Cell(cell),
+        _ => bail!("task goal needs exactly one of --goal X,Y or --goal-cell"),
     })
+}
+
+fn motion_input(task: Task, args: &GenerateArgs) -> anyhow::Result<MotionInput> {
+    let need = |what: &str| anyhow::anyhow!("task {task} needs {what}");
+    let human = task == Task::CaptionHuman;
+    let motion = match (&args.codes, &args.features, &args.joints) {
+        (Some(codes), None, None) => {
+            let codes = codes.clone();
+            if human {
+                MotionInput::HumanCodes(codes)
+            } else {
+                MotionInput::RobotCodes(codes)
+            }
+        }
+        (None, Some(path), None) => {
+            let flat = read_npy_f32(path, 2)?.flatten_all()?.to_vec1::<f32>()?;
+            if human {
+                MotionInput::HumanFeatures(flat)
+            } else {
+                MotionInput::RobotVelocities(robot::velocities_from_flat(&flat)?)
+            }
+        }
+        (None, None, Some(path)) if human => {
+            let x = read_npy_f32(path, 3)?;
+            if x.dims()[1..] != [human::JOINT_COUNT, 3] {
+                bail!(
+                    "{}: expected shape [T, 22, 3], got {:?}",
+                    path.display(),
+                    x.dims()
+                );
+            }
+            let poses: Vec<Pose> = x
+                .to_vec3::<f32>()?
+                .into_iter()
+                .map(|frame| std::array::from_fn(|j| [frame[j][0], frame[j][1], frame[j][2]]))
+                .collect();
+            MotionInput::HumanJoints(poses)
+        }
+        _ => {
+            return Err(need(if human {
+                "exactly one of --codes, --features or --joints"
+            } else {
+                "exactly one of --codes or --features (velocities)"
+            }))
+        }
+    };
+    Ok(motion)
 }

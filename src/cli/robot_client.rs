@@ -9,8 +9,8 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use serde_json::json;
 
-use super::{parse_list, print_json};
-use crate::api::grpc::pb;
+use super::print_json;
+use motionglot_server::grpc::pb;
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum PacingArg {
@@ -27,8 +27,8 @@ pub struct RobotClientArgs {
     #[arg(long, conflicts_with = "goal")]
     text: Option<String>,
     /// A goal "X,Y" in metres (x forward, y left).
-    #[arg(long)]
-    goal: Option<String>,
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    goal: Option<Vec<f32>>,
     #[arg(long, value_enum, default_value = "asap")]
     pacing: PacingArg,
     /// Force the gait of a text command (trot or gallop).
@@ -82,8 +82,7 @@ fn request(args: &RobotClientArgs) -> anyhow::Result<pb::StreamRobotMotionReques
     let command = match (&args.text, &args.goal) {
         (Some(text), None) => Command::Text(text.clone()),
         (None, Some(goal)) => {
-            let xy: Vec<f32> = parse_list(goal, "--goal")?;
-            let [x, y] = xy[..] else {
+            let [x, y] = goal[..] else {
                 anyhow::bail!("--goal takes X,Y")
             };
             Command::Goal(pb::GoalPoint { x, y })
@@ -126,9 +125,10 @@ fn gait_name(g: i32) -> &'static str {
 
 async fn drive(args: &RobotClientArgs) -> anyhow::Result<()> {
     let request = request(args)?;
-    let mut client = pb::motion_glot_client::MotionGlotClient::connect(args.addr.clone())
-        .await
-        .with_context(|| format!("connecting to {}", args.addr))?;
+    let mut client =
+        pb::motion_glot_service_client::MotionGlotServiceClient::connect(args.addr.clone())
+            .await
+            .with_context(|| format!("connecting to {}", args.addr))?;
     let mut stream = client.stream_robot_motion(request).await?.into_inner();
     // Frames are applied on a 20 Hz clock that starts with the first chunk.
     let mut queue: VecDeque<(f64, pb::Velocity, i32)> = VecDeque::new();

@@ -7,11 +7,11 @@ use std::time::Duration;
 
 use clap::Args;
 
-use crate::api::grpc::StreamConfig;
-use crate::api::server::{install_metrics, serve, ServeOptions};
-use crate::engine::batcher::{Engine, EngineConfig};
-use crate::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
-use crate::motion::robot::VelocityLimits;
+use motionglot_core::engine::batcher::{Engine, EngineConfig};
+use motionglot_core::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+use motionglot_core::motion::robot::VelocityLimits;
+use motionglot_server::grpc::StreamConfig;
+use motionglot_server::server::{install_metrics, serve, ServeOptions};
 
 #[derive(Args)]
 pub struct ServeArgs {

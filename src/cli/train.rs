@@ -1,4 +1,4 @@
-//! `motionglot train vqvae|gpt|export`: the training pipeline (see `crate::train`).
+//! `motionglot train vqvae|gpt|export`: the training pipeline (see `motionglot_lab::train`).
 
 use std::path::{Path, PathBuf};
 
@@ -6,19 +6,21 @@ use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
 
 use super::print_json;
-use crate::data::{load_samples, HumanSample, QuestionSample, RobotSample, Split};
-use crate::model::bundle::{
+use motionglot_core::model::bundle::{
     self, BundleConfig, BundleParts, MotionConfig, TextVocabulary, FORMAT_VERSION,
 };
-use crate::model::gpt2;
-use crate::model::template::{TaskPrefixes, Template};
-use crate::model::tokenizer::{extend_with_motion_tokens, TextCodec};
-use crate::model::vocabulary::VocabLayout;
-use crate::model::vqvae::{Activation, VqVaeConfig};
-use crate::motion::robot::{velocities_to_flat, GoalGrid};
-use crate::train::corpus::{self, corpus_texts, motion_tokenizer, task_sequences, train_bpe};
-use crate::train::gpt::{self, GoalInit, GptSetup, GptTrainOptions};
-use crate::train::vqvae::{self, MotionSet, VqTrainOptions};
+use motionglot_core::model::gpt2;
+use motionglot_core::model::template::{TaskPrefixes, Template};
+use motionglot_core::model::tokenizer::{extend_with_motion_tokens, TextCodec};
+use motionglot_core::model::vocabulary::VocabLayout;
+use motionglot_core::model::vqvae::{Activation, VqVaeConfig};
+use motionglot_core::motion::robot::{velocities_to_flat, GoalGrid};
+use motionglot_lab::data::{load_samples, HumanSample, QuestionSample, RobotSample, Split};
+use motionglot_lab::train::corpus::{
+    self, corpus_texts, motion_tokenizer, task_sequences, train_bpe,
+};
+use motionglot_lab::train::gpt::{self, GoalInit, GptSetup, GptTrainOptions};
+use motionglot_lab::train::vqvae::{self, MotionSet, VqTrainOptions};
 
 #[derive(Subcommand)]
 pub enum TrainCommand {

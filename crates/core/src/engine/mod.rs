@@ -1,0 +1,12 @@
+//! Generation: requests and their checks, sampling, the batched decode step, typed per-task
+//! results, streaming decode, and the serving engine (bounded admission + a model thread that
+//! runs continuous batching).
+
+pub mod batcher;
+pub mod generate;
+pub mod output;
+pub mod request;
+pub mod sampling;
+pub mod stepper;
+pub mod stream;
+mod worker;

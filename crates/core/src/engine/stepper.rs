@@ -1,0 +1,376 @@
+//! One decode step for a batch of sequences of any tasks and lengths.
+//!
+//! Sequences that have not run yet are prefilled in the same forward call in which the others
+//! decode one token, so a sequence can join at any step and leave as soon as it finishes. Only
+//! the tokens legal for a sequence's task and phase are scored: motion phases compute logits
+//! for their ~129 vocabulary rows, text phases take the full head and drop the rest.
+
+use std::collections::HashMap;
+
+use candle_core::Tensor;
+
+use super::sampling::{Sampler, SamplingParams};
+use crate::model::gpt2::{Gpt2, GptError, HeadRows, KvCache, Outputs, SequenceStep};
+use crate::model::template::{Gait, Phase, Task, Template};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FinishReason {
+    /// The model emitted the task's end token.
+    EndToken,
+    /// The answer reached its length limit.
+    Length,
+}
+
+/// How long an answer may be, in tokens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AnswerLength {
+    /// Content tokens (motion codes or text) before the end token becomes legal.
+    pub min: usize,
+    /// All answer tokens (gait and end token included).
+    pub max: usize,
+}
+
+/// One sample being generated.
+#[derive(Debug)]
+pub struct Sequence {
+    pub task: Task,
+    pub forced_gait: Option<Gait>,
+    prompt: Vec<u32>,
+    /// Answer tokens so far (the end token included once emitted).
+    pub generated: Vec<u32>,
+    cache: KvCache,
+    sampler: Sampler,
+    length: AnswerLength,
+    pub finish: Option<FinishReason>,
+}
+
+/// Where a sequence stood before a step, to undo a step that failed part-way.
+#[derive(Debug, Clone)]
+pub struct Checkpoint {
+    cached: usize,
+    generated: usize,
+    sampler: Sampler,
+    finish: Option<FinishReason>,
+}
+
+impl Sequence {
+    pub fn checkpoint(&self) -> Checkpoint {
+        Checkpoint {
+            cached: self.cache.len(),
+            generated: self.generated.len(),
+            sampler: self.sampler.clone(),
+            finish: self.finish,
+        }
+    }
+
+    /// Undoes everything since `checkpoint`: the cache, the tokens and the sampler's state.
+    pub fn restore(&mut self, checkpoint: Checkpoint) {
+        self.cache.rewind(checkpoint.cached);
+        self.generated.truncate(checkpoint.generated);
+        self.sampler = checkpoint.sampler;
+        self.finish = checkpoint.finish;
+    }
+
+    pub fn new(
+        model: &Gpt2,
+        task: Task,
+        forced_gait: Option<Gait>,
+        prompt: Vec<u32>,
+        sampling: SamplingParams,
+        seed: u64,
+        length: AnswerLength,
+    ) -> Self {
+        Self {
+            task,
+            forced_gait,
+            prompt,
+            generated: Vec::new(),
+            cache: model.new_cache(),
+            sampler: Sampler::new(sampling, seed),
+            length,
+            finish: None,
+        }
+    }
+
+    /// The decoding phase, holding the end token back until the minimum length.
+    fn phase(&self, template: &Template) -> Phase {
+        let gait_first = self.task == Task::Robot && self.forced_gait.is_none();
+        let phase = template.phase(self.task, !gait_first, &self.generated);
+        let content = self.generated.len() - usize::from(gait_first && !self.generated.is_empty());
+        if phase == Phase::Rest && content < self.length.min {
+            Phase::First
+        } else {
+            phase
+        }
+    }
+
+    pub fn is_finished(&self) -> bool {
+        self.finish.is_some()
+    }
+
+    pub fn prompt_len(&self) -> usize {
+        self.prompt.len()
+    }
+
+    /// The most positions this sequence can occupy: its prompt and its answer limit.
+    pub fn token_budget(&self) -> usize {
+        self.prompt.len() + self.length.max
+    }
+
+    /// The answer without its end token.
+    pub fn answer(&self) -> &[u32] {
+        match self.finish {
+            Some(FinishReason::EndToken) => &self.generated[..self.generated.len() - 1],
+            _ => &self.generated,
+        }
+    }
+
+    /// The model input of this sequence's next step: the prompt first, then the last sample.
+    fn next_step(&mut self) -> SequenceStep<'_> {
+        let tokens = if self.cache.is_empty() {
+            self.prompt.as_slice()
+        } else {
+            &self.generated[self.generated.len() - 1..]
+        };
+        SequenceStep {
+            cache: &mut self.cache,
+            tokens,
+        }
+    }
+}
+
+/// Where a phase's logits come from.
+#[derive(Debug, Clone)]
+enum LogitSource {
+    Rows(HeadRows),
+    /// Most of the vocabulary is legal: the full head, then these columns.
+    FullThenSelect {
+        ids: Vec<u32>,
+        columns: Tensor,
+    },
+}
+
+/// Scores and samples the next token of many sequences at once; caches the per-phase heads.
+pub struct Stepper<'a> {
+    model: &'a Gpt2,
+    template: &'a Template,
+    sources: HashMap<(Task, Phase), LogitSource>,
+}
+
+impl<'a> Stepper<'a> {
+    pub fn new(model: &'a Gpt2, template: &'a Template) -> Self {
+        Self {
+            model,
+            template,
+            sources: HashMap::new(),
+        }
+    }
+
+    /// Advances every unfinished sequence by one token. Returns the index (into `batch`) and
+    /// new token of each sequence that advanced.
+    pub fn step(&mut self, batch: &mut [&mut Sequence]) -> Result<Vec<(usize, u32)>, GptError> {
+        let active: Vec<usize> = (0..batch.len())
+            .filter(|&i| !batch[i].is_finished())
+            .collect();
+        if active.is_empty() {
+            return Ok(Vec::new());
+        }
+        let hidden = self.forward(batch)?;
+        let mut groups: HashMap<(Task, Phase), Vec<usize>> = HashMap::new();
+        for (row, &i) in active.iter().enumerate() {
+            let seq = &batch[i];
+            let phase = seq.phase(self.template);
+            groups.entry((seq.task, phase)).or_default().push(row);
+        }
+        let mut advanced = Vec::with_capacity(active.len());
+        for (key, rows) in groups {
+            let (ids, logits) = self.group_logits(key, &hidden, &rows)?;
+            for (r, &row) in rows.iter().enumerate() {
+                let i = active[row];
+                let choice = batch[i].sampler.sample(&logits[r]);
+                let id = ids[choice];
+                self.record(batch[i], id);
+                advanced.push((i, id));
+            }
+        }
+        advanced.sort_unstable();
+        Ok(advanced)
+    }
+
+    fn forward(&self, batch: &mut [&mut Sequence]) -> Result<Tensor, GptError> {
+        let mut steps: Vec<SequenceStep> = batch
+            .iter_mut()
+            .filter(|s| !s.is_finished())
+            .map(|s| s.next_step())
+            .collect();
+        self.model.forward(&mut steps, Outputs::LastPerSequence)
+    }
+
+    fn group_logits(
+        &mut self,
+        key: (Task, Phase),
+        hidden: &Tensor,
+        rows: &[usize],
+    ) -> Result<(Vec<u32>, Vec<Vec<f32>>), GptError> {
+        let index = Tensor::new(
+            rows.iter().map(|&r| r as u32).collect::<Vec<_>>(),
+            hidden.device(),
+        )?;
+        let hidden = hidden.index_select(&index, 0)?;
+        let model = self.model;
+        let (ids, logits) = match self.source(key)? {
+            LogitSource::Rows(head) => (head.ids().to_vec(), head.logits(&hidden)?),
+            LogitSource::FullThenSelect { ids, columns } => {
+                let full = model.logits(&hidden)?;
+                (ids.clone(), full.index_select(columns, 1)?)
+            }
+        };
+        Ok((ids, logits.to_vec2::<f32>()?))
+    }
+
+    fn source(&mut self, key: (Task, Phase)) -> Result<&LogitSource, GptError> {
+        if !self.sources.contains_key(&key) {
+            let ids = self.template.legal_ids(key.0, key.1);
+            let source = if ids.len() * 2 > self.model.config().vocab_size {
+                let columns = Tensor::new(ids.as_slice(), self.model.device())?;
+                LogitSource::FullThenSelect { ids, columns }
+            } else {
+                LogitSource::Rows(self.model.head_rows(&ids)?)
+            };
+            self.sources.insert(key, source);
+        }
+        Ok(&self.sources[&key])
+    }
+
+    fn record(&self, seq: &mut Sequence, id: u32) {
+        seq.generated.push(id);
+        if id == self.template.end_token(seq.task) {
+            seq.finish = Some(FinishReason::EndToken);
+        } else if seq.generated.len() >= seq.length.max
+            || seq.cache.len() + 1 >= self.model.config().n_positions
+        {
+            seq.finish = Some(FinishReason::Length);
+        }
+    }
+}
+
+/// Runs sequences to completion in one batch (what the CLI uses; the serving engine drives
+/// [`Stepper::step`] itself so that requests can join and leave).
+pub fn run_to_completion(
+    stepper: &mut Stepper<'_>,
+    sequences: &mut [Sequence],
+) -> Result<(), GptError> {
+    let mut batch: Vec<&mut Sequence> = sequences.iter_mut().collect();
+    while batch.iter().any(|s| !s.is_finished()) {
+        stepper.step(&mut batch)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::gpt2::load_hf_dir;
+    use crate::model::template::{OutputKind, TaskPrefixes};
+    use crate::model::vocabulary::VocabLayout;
+    use crate::test_support::fixtures_dir;
+
+    fn tiny_model() -> Option<Gpt2> {
+        let dir = fixtures_dir()?.join("hf_gpt2_tiny");
+        Some(load_hf_dir(&dir, &candle_core::Device::Cpu).unwrap())
+    }
+
+    fn template() -> Template {
+        Template::new(VocabLayout::published(), TaskPrefixes::default())
+    }
+
+    fn sequence(model: &Gpt2, task: Task, seed: u64) -> Sequence {
+        let prompt = vec![27, 18223, 11114, 2651, 51681, template().start_token(task)];
+        Sequence::new(
+            model,
+            task,
+            None,
+            prompt,
+            SamplingParams::default(),
+            seed,
+            AnswerLength { min: 0, max: 12 },
+        )
+    }
+
+    #[test]
+    fn the_end_token_waits_for_the_minimum_length() {
+        let Some(model) = tiny_model() else { return };
+        let t = template();
+        let mut stepper = Stepper::new(&model, &t);
+        let prompt = vec![27, 18223, 51681, t.start_token(Task::Goal)];
+        let length = AnswerLength { min: 20, max: 21 };
+        let mut seqs: Vec<Sequence> = (0..4)
+            .map(|seed| {
+                Sequence::new(
+                    &model,
+                    Task::Goal,
+                    None,
+                    prompt.clone(),
+                    SamplingParams::default(),
+                    seed,
+                    length,
+                )
+            })
+            .collect();
+        run_to_completion(&mut stepper, &mut seqs).unwrap();
+        for seq in &seqs {
+            assert!(seq.answer().len() >= 20, "{:?}", seq.answer());
+        }
+    }
+
+    #[test]
+    fn answers_contain_only_legal_tokens() {
+        let Some(model) = tiny_model() else { return };
+        let t = template();
+        let mut stepper = Stepper::new(&model, &t);
+        let mut seqs: Vec<Sequence> = Task::ALL
+            .iter()
+            .map(|&task| sequence(&model, task, 1))
+            .collect();
+        run_to_completion(&mut stepper, &mut seqs).unwrap();
+        for seq in &seqs {
+            assert!(seq.is_finished());
+            let layout = &t.layout;
+            let answer = seq.answer();
+            let body = if seq.task == Task::Robot {
+                assert!(t.gait_of(answer[0]).is_some(), "{:?}", answer);
+                &answer[1..]
+            } else {
+                answer
+            };
+            assert!(!body.is_empty());
+            let range = match seq.task.output() {
+                OutputKind::RobotMotion => &layout.robot_motion,
+                OutputKind::HumanMotion => &layout.human_motion,
+                OutputKind::Text => &layout.text,
+            };
+            assert!(
+                body.iter().all(|&id| range.contains(id)),
+                "{}: {:?}",
+                seq.task,
+                body
+            );
+        }
+    }
+
+    #[test]
+    fn a_sample_does_not_depend_on_its_batch() {
+        let Some(model) = tiny_model() else { return };
+        let t = template();
+        let mut stepper = Stepper::new(&model, &t);
+        let mut alone = vec![sequence(&model, Task::Goal, 42)];
+        run_to_completion(&mut stepper, &mut alone).unwrap();
+        let mut mixed: Vec<Sequence> = [Task::Human, Task::Goal, Task::CaptionRobot, Task::Goal]
+            .iter()
+            .enumerate()
+            .map(|(i, &task)| sequence(&model, task, if i == 1 { 42 } else { i as u64 }))
+            .collect();
+        run_to_completion(&mut stepper, &mut mixed).unwrap();
+        assert_eq!(alone[0].generated, mixed[1].generated);
+    }
+}

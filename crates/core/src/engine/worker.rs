@@ -1,0 +1,552 @@
+//! The model thread: continuous batching over the requests the [`super::batcher::Engine`]
+//! queues.
+//!
+//! Before every decode step it admits waiting requests into the running batch (within the
+//! batch-size and token budgets), then steps all their samples together, streams what the step
+//! produced, and lets a request leave as soon as its samples end, its client goes away or its
+//! deadline passes. Faults stay with the request that caused them: each phase runs per request
+//! under `catch_unwind`, and a failed batched step is rolled back and retried request by
+//! request. If the thread itself cannot go on, it fails every request and marks the engine
+//! stopped, which fails liveness.
+
+use std::collections::VecDeque;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use super::batcher::{
+    ms, record_outcome, Delivery, EngineConfig, EngineError, EngineState, RequestStats, Sink,
+};
+use super::generate::GenerateError;
+use super::output::{decode_finished, FinishOptions};
+use super::request::CheckedRequest;
+use super::stepper::{Checkpoint, Sequence, Stepper};
+use super::stream::{MotionChunk, SampleStream};
+use crate::model::bundle::ModelBundle;
+use crate::model::template::Task;
+
+/// A request waiting for a batch slot.
+pub(crate) struct Queued {
+    task: Task,
+    checked: CheckedRequest,
+    delivery: Delivery,
+    sink: Box<dyn Sink>,
+    submitted: Instant,
+    span: tracing::Span,
+}
+
+impl Queued {
+    pub(crate) fn new(
+        id: u64,
+        checked: CheckedRequest,
+        delivery: Delivery,
+        sink: Box<dyn Sink>,
+    ) -> Self {
+        let task = checked.task;
+        let span = tracing::info_span!("request", id, task = %task, seed = checked.params.seed);
+        Self {
+            task,
+            checked,
+            delivery,
+            sink,
+            submitted: Instant::now(),
+            span,
+        }
+    }
+}
+
+/// A request in the running batch.
+struct Running {
+    queued: Queued,
+    sequences: Vec<Sequence>,
+    input_codes: Vec<u32>,
+    options: FinishOptions,
+    admitted: Instant,
+    first_token: Option<Instant>,
+    streams: Vec<Option<SampleStream>>,
+    /// Failed and already told so; leaves the batch at the next retirement.
+    failed: bool,
+}
+
+impl Running {
+    fn is_done(&self) -> bool {
+        self.sequences.iter().all(Sequence::is_finished)
+    }
+
+    fn fail(&mut self, error: EngineError) {
+        tracing::error!(parent: &self.queued.span, "{error}");
+        self.queued.sink.failed(error);
+        record_outcome(self.queued.task, "error");
+        self.failed = true;
+    }
+}
+
+pub(crate) struct Worker {
+    bundle: Arc<ModelBundle>,
+    config: EngineConfig,
+    state: Arc<EngineState>,
+    receiver: Receiver<Queued>,
+}
+
+/// Runs `f`, turning a panic into an error that names what panicked.
+fn guarded<R>(what: &str, f: impl FnOnce() -> Result<R, GenerateError>) -> Result<R, EngineError> {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(Ok(value)) => Ok(value),
+        Ok(Err(e)) => Err(EngineError::Internal(format!("{what}: {e}"))),
+        Err(_) => Err(EngineError::Internal(format!(
+            "{what} panicked on this request"
+        ))),
+    }
+}
+
+impl Worker {
+    pub(crate) fn new(
+        bundle: Arc<ModelBundle>,
+        config: EngineConfig,
+        state: Arc<EngineState>,
+        receiver: Receiver<Queued>,
+    ) -> Self {
+        Self {
+            bundle,
+            config,
+            state,
+            receiver,
+        }
+    }
+
+    pub(crate) fn run(self) {
+        let bundle = self.bundle.clone();
+        let mut stepper = Stepper::new(&bundle.gpt, &bundle.template);
+        let mut waiting: VecDeque<Queued> = VecDeque::new();
+        let mut running: Vec<Running> = Vec::new();
+        loop {
+            if running.is_empty() && waiting.is_empty() {
+                match self.receiver.recv_timeout(Duration::from_millis(200)) {
+                    Ok(q) => waiting.push_back(q),
+                    Err(RecvTimeoutError::Timeout) => continue,
+                    Err(RecvTimeoutError::Disconnected) => break,
+                }
+            }
+            while let Ok(q) = self.receiver.try_recv() {
+                waiting.push_back(q);
+            }
+            let iteration = catch_unwind(AssertUnwindSafe(|| {
+                self.iterate(&mut stepper, &mut waiting, &mut running)
+            }));
+            if iteration.is_err() {
+                tracing::error!("the model thread cannot go on; failing every request");
+                break;
+            }
+        }
+        self.state.stopped.store(true, Ordering::SeqCst);
+        self.fail_all(waiting, running);
+    }
+
+    fn iterate(
+        &self,
+        stepper: &mut Stepper<'_>,
+        waiting: &mut VecDeque<Queued>,
+        running: &mut Vec<Running>,
+    ) {
+        self.admit(waiting, running);
+        self.publish_gauges(waiting, running);
+        if running.is_empty() {
+            return;
+        }
+        self.step(stepper, running);
+        self.retire(running);
+        self.publish_gauges(waiting, running);
+    }
+
+    /// Tells every request still held, and every one still arriving, that the engine stopped.
+    fn fail_all(&self, waiting: VecDeque<Queued>, running: Vec<Running>) {
+        let stopped = || EngineError::Internal("the model thread stopped".into());
+        for q in waiting.into_iter().chain(self.receiver.try_iter()) {
+            self.leave_queue();
+            q.sink.failed(stopped());
+            record_outcome(q.task, "error");
+        }
+        for r in running {
+            if !r.failed {
+                r.queued.sink.failed(stopped());
+                record_outcome(r.queued.task, "error");
+            }
+        }
+        self.state.active_requests.store(0, Ordering::SeqCst);
+        self.state.active_samples.store(0, Ordering::SeqCst);
+    }
+
+    /// Moves queued requests into the batch, first come first served, while they fit.
+    fn admit(&self, waiting: &mut VecDeque<Queued>, running: &mut Vec<Running>) {
+        let now = Instant::now();
+        // Requests whose client left or whose queue wait ran out leave the queue at once.
+        waiting.retain(|q| {
+            let keep = if q.sink.is_closed() {
+                record_outcome(q.task, "cancelled");
+                false
+            } else if now.duration_since(q.submitted) > self.config.max_queue_wait {
+                q.sink
+                    .failed(EngineError::QueueTimeout(self.config.max_queue_wait));
+                record_outcome(q.task, "queue_timeout");
+                false
+            } else {
+                true
+            };
+            if !keep {
+                self.leave_queue();
+            }
+            keep
+        });
+        let mut samples: usize = running.iter().map(|r| r.sequences.len()).sum();
+        let mut tokens: usize = running
+            .iter()
+            .map(|r| r.queued.checked.token_budget())
+            .sum();
+        while let Some(next) = waiting.front() {
+            let budget = next.checked.token_budget();
+            let fits = samples + next.checked.samples() <= self.config.max_batch_size
+                && (running.is_empty() || tokens + budget <= self.config.max_batch_tokens);
+            if !fits {
+                break;
+            }
+            let q = waiting.pop_front().expect("front exists");
+            self.leave_queue();
+            samples += q.checked.samples();
+            tokens += budget;
+            let queue_time = now.duration_since(q.submitted);
+            metrics::histogram!("motionglot_queue_duration_seconds")
+                .record(queue_time.as_secs_f64());
+            match guarded("preparing the prompt", || q.checked.sequences(&self.bundle)) {
+                Ok((sequences, input_codes)) => {
+                    q.sink.admitted(queue_time);
+                    running.push(self.start(q, sequences, input_codes, now));
+                }
+                Err(e) => {
+                    tracing::warn!(parent: &q.span, "{e}");
+                    q.sink.failed(e);
+                    record_outcome(q.task, "error");
+                }
+            }
+        }
+    }
+
+    fn start(
+        &self,
+        queued: Queued,
+        sequences: Vec<Sequence>,
+        input_codes: Vec<u32>,
+        now: Instant,
+    ) -> Running {
+        let delivery = queued.delivery;
+        let streams = sequences
+            .iter()
+            .map(|s| {
+                delivery
+                    .stream
+                    .then(|| {
+                        SampleStream::new(
+                            &self.bundle,
+                            s.task.output(),
+                            self.config.stream_decode_interval,
+                            delivery.limits,
+                        )
+                    })
+                    .flatten()
+            })
+            .collect();
+        let options = FinishOptions {
+            include_features: delivery.include_features,
+            goal_cell: queued.checked.goal_cell,
+        };
+        Running {
+            queued,
+            sequences,
+            input_codes,
+            options,
+            admitted: now,
+            first_token: None,
+            streams,
+            failed: false,
+        }
+    }
+
+    fn leave_queue(&self) {
+        self.state.queued.fetch_sub(1, Ordering::SeqCst);
+        metrics::gauge!("motionglot_queue_size").decrement(1.0);
+    }
+
+    fn publish_gauges(&self, waiting: &VecDeque<Queued>, running: &[Running]) {
+        let samples: usize = running
+            .iter()
+            .map(|r| r.sequences.iter().filter(|s| !s.is_finished()).count())
+            .sum();
+        self.state
+            .active_requests
+            .store(running.len(), Ordering::SeqCst);
+        self.state.active_samples.store(samples, Ordering::SeqCst);
+        metrics::gauge!("motionglot_batch_size").set(samples as f64);
+        metrics::gauge!("motionglot_waiting_requests").set(waiting.len() as f64);
+    }
+
+    /// One decode step for the whole batch. A failure (error or panic) rolls every sequence
+    /// back to where it was and retries request by request, so that only the request that
+    /// causes it fails and the others get exactly what they would get alone.
+    fn step(&self, stepper: &mut Stepper<'_>, running: &mut [Running]) {
+        let started = Instant::now();
+        let checkpoints: Vec<Vec<Checkpoint>> = running
+            .iter()
+            .map(|r| r.sequences.iter().map(Sequence::checkpoint).collect())
+            .collect();
+        let result = {
+            let mut batch: Vec<&mut Sequence> = running
+                .iter_mut()
+                .filter(|r| !r.failed)
+                .flat_map(|r| r.sequences.iter_mut())
+                .collect();
+            catch_unwind(AssertUnwindSafe(|| stepper.step(&mut batch)))
+        };
+        metrics::histogram!("motionglot_batch_step_duration_seconds")
+            .record(started.elapsed().as_secs_f64());
+        if let Ok(Ok(advanced)) = result {
+            let live: Vec<&mut Running> = running.iter_mut().filter(|r| !r.failed).collect();
+            self.report_step(live, &advanced);
+            return;
+        }
+        for (r, checkpoints) in running.iter_mut().zip(checkpoints) {
+            for (sequence, checkpoint) in r.sequences.iter_mut().zip(checkpoints) {
+                sequence.restore(checkpoint);
+            }
+        }
+        for r in running.iter_mut().filter(|r| !r.failed) {
+            let mut batch: Vec<&mut Sequence> = r.sequences.iter_mut().collect();
+            match catch_unwind(AssertUnwindSafe(|| stepper.step(&mut batch))) {
+                Ok(Ok(advanced)) => self.report_step(vec![r], &advanced),
+                Ok(Err(e)) => r.fail(EngineError::Internal(format!("model: {e}"))),
+                Err(_) => r.fail(EngineError::Internal(
+                    "the model panicked on this request".into(),
+                )),
+            }
+        }
+    }
+
+    /// Reports the tokens of one step. `advanced` indexes the concatenated sequences of
+    /// `running`.
+    fn report_step(&self, running: Vec<&mut Running>, advanced: &[(usize, u32)]) {
+        let now = Instant::now();
+        let mut offset = 0;
+        let mut advanced = advanced.iter().peekable();
+        for r in running {
+            let count = r.sequences.len();
+            let mut mine = Vec::new();
+            while let Some(&&(i, id)) = advanced.peek() {
+                if i >= offset + count {
+                    break;
+                }
+                advanced.next();
+                mine.push((i - offset, id));
+            }
+            offset += count;
+            if mine.is_empty() {
+                continue;
+            }
+            if r.first_token.is_none() {
+                r.first_token = Some(now);
+                metrics::histogram!("motionglot_time_to_first_token_seconds")
+                    .record(now.duration_since(r.queued.submitted).as_secs_f64());
+            }
+            if r.queued.delivery.stream {
+                let streamed = catch_unwind(AssertUnwindSafe(|| {
+                    for &(sample, id) in &mine {
+                        self.stream_token(r, sample, id);
+                    }
+                }));
+                if streamed.is_err() {
+                    r.fail(EngineError::Internal(
+                        "streaming the motion panicked on this request".into(),
+                    ));
+                }
+            }
+        }
+    }
+
+    fn stream_token(&self, r: &mut Running, sample: usize, id: u32) {
+        let template = &self.bundle.template;
+        let seq = &r.sequences[sample];
+        let task = seq.task;
+        let layout = &template.layout;
+        let ended = seq.is_finished();
+        let gait = template.gait_of(id);
+        let code = [&layout.robot_motion, &layout.human_motion]
+            .into_iter()
+            .find_map(|range| range.code(id));
+        if gait.is_some() || code.is_some() {
+            r.queued
+                .sink
+                .tokens(sample, gait, code.into_iter().collect());
+        }
+        let Some(stream) = r.streams[sample].as_mut() else {
+            return;
+        };
+        let chunk = match code {
+            Some(code) if !ended => stream.push(&self.bundle, code),
+            Some(code) => stream.push(&self.bundle, code).and_then(|c| {
+                // A last code and the end of the motion in one step: emit both parts.
+                let rest = stream.finish(&self.bundle)?;
+                Ok(merge(c, rest))
+            }),
+            None if ended => stream.finish(&self.bundle),
+            None => Ok(None),
+        };
+        match chunk {
+            Ok(Some(chunk)) => r.queued.sink.chunk(sample, chunk),
+            Ok(None) => {}
+            Err(e) => {
+                tracing::warn!(parent: &r.queued.span, task = %task, "streaming decode failed: {e}")
+            }
+        }
+    }
+
+    /// Finishes, cancels and times out requests.
+    fn retire(&self, running: &mut Vec<Running>) {
+        let now = Instant::now();
+        let mut finished = Vec::new();
+        let mut index = 0;
+        while index < running.len() {
+            let r = &running[index];
+            let leave = if r.failed {
+                true
+            } else if r.queued.sink.is_closed() {
+                record_outcome(r.queued.task, "cancelled");
+                true
+            } else if now.duration_since(r.queued.submitted) > self.config.max_request_time {
+                r.queued
+                    .sink
+                    .failed(EngineError::Timeout(self.config.max_request_time));
+                record_outcome(r.queued.task, "timeout");
+                true
+            } else if r.is_done() {
+                finished.push(running.swap_remove(index));
+                continue;
+            } else {
+                false
+            };
+            if leave {
+                running.swap_remove(index);
+            } else {
+                index += 1;
+            }
+        }
+        if !finished.is_empty() {
+            self.deliver(finished);
+        }
+    }
+
+    /// Decodes the motions of all requests that finished this step in shared VQ-VAE batches
+    /// (request by request if the shared decode fails), then answers each request.
+    fn deliver(&self, finished: Vec<Running>) {
+        let sequences: Vec<&Sequence> = finished.iter().flat_map(|r| &r.sequences).collect();
+        let shared = catch_unwind(AssertUnwindSafe(|| {
+            decode_finished(&self.bundle, &sequences)
+        }));
+        let mut shared = shared.ok().map(Vec::into_iter);
+        let now = Instant::now();
+        for r in finished {
+            let decoded = match shared.as_mut() {
+                Some(all) => Ok(all.by_ref().take(r.sequences.len()).collect()),
+                None => {
+                    let own: Vec<&Sequence> = r.sequences.iter().collect();
+                    catch_unwind(AssertUnwindSafe(|| decode_finished(&self.bundle, &own)))
+                }
+            };
+            let stats = stats(&r, now);
+            let q = &r.queued;
+            let answered = match decoded {
+                Ok(decoded) => guarded("building the answer", || {
+                    q.sink.finish(
+                        &self.bundle,
+                        decoded,
+                        &r.options,
+                        stats,
+                        r.input_codes.clone(),
+                    )
+                }),
+                Err(_) => Err(EngineError::Internal(
+                    "decoding the motion panicked on this request".into(),
+                )),
+            };
+            match answered {
+                Ok(()) => {
+                    metrics::histogram!("motionglot_inference_duration_seconds")
+                        .record(now.duration_since(r.admitted).as_secs_f64());
+                    metrics::histogram!("motionglot_request_duration_seconds")
+                        .record(now.duration_since(q.submitted).as_secs_f64());
+                    metrics::counter!("motionglot_generated_tokens_total")
+                        .increment(stats.generated_tokens as u64);
+                    tracing::info!(parent: &q.span, total_ms = stats.total_ms, generated = stats.generated_tokens, "finished");
+                    record_outcome(q.task, "success");
+                }
+                Err(e) => {
+                    tracing::error!(parent: &q.span, "{e}");
+                    q.sink.failed(e);
+                    record_outcome(q.task, "error");
+                }
+            }
+        }
+    }
+}
+
+fn stats(r: &Running, now: Instant) -> RequestStats {
+    let q = &r.queued;
+    RequestStats {
+        prompt_tokens: r.sequences.iter().map(Sequence::prompt_len).sum(),
+        generated_tokens: r.sequences.iter().map(|s| s.generated.len()).sum(),
+        queue_ms: ms(r.admitted.duration_since(q.submitted)),
+        inference_ms: ms(now.duration_since(r.admitted)),
+        total_ms: ms(now.duration_since(q.submitted)),
+    }
+}
+
+fn merge(first: Option<MotionChunk>, second: Option<MotionChunk>) -> Option<MotionChunk> {
+    match (first, second) {
+        (
+            Some(MotionChunk::Robot {
+                start_frame,
+                mut velocities,
+                mut path,
+                mut clamped,
+            }),
+            Some(MotionChunk::Robot {
+                velocities: v2,
+                path: p2,
+                clamped: c2,
+                ..
+            }),
+        ) => {
+            velocities.extend(v2);
+            path.extend(p2);
+            clamped.extend(c2);
+            Some(MotionChunk::Robot {
+                start_frame,
+                velocities,
+                path,
+                clamped,
+            })
+        }
+        (
+            Some(MotionChunk::Human {
+                start_frame,
+                mut joints,
+            }),
+            Some(MotionChunk::Human { joints: j2, .. }),
+        ) => {
+            joints.extend(j2);
+            Some(MotionChunk::Human {
+                start_frame,
+                joints,
+            })
+        }
+        (a, b) => a.or(b),
+    }
+}

@@ -1,0 +1,19 @@
+//! Helpers shared by unit tests.
+
+use std::path::PathBuf;
+
+/// The parity fixtures of `../shared/fixtures` (or `MOTIONGLOT_FIXTURES`); `None`, with a
+/// message, where they are absent so that a checkout without them still tests the rest.
+pub fn fixtures_dir() -> Option<PathBuf> {
+    let dir = std::env::var_os("MOTIONGLOT_FIXTURES")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures")
+        });
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!("skipping: parity fixtures not found at {}", dir.display());
+        None
+    }
+}

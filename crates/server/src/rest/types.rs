@@ -1,0 +1,448 @@
+//! Request and response bodies of the HTTP API (documented in the OpenAPI spec), and their
+//! conversions from the engine's types. Nothing else in the workspace is serialised as the REST
+//! wire format, so changing the engine never changes the API by accident.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use motionglot_core::engine::batcher::Report;
+use motionglot_core::engine::output;
+use motionglot_core::engine::stepper;
+use motionglot_core::model::template;
+use motionglot_core::motion::robot;
+
+use crate::frontend::{ClientOptions, Finished};
+
+/// How tokens are drawn. Defaults: temperature 1, top_k 50, top_p 1 (MotionGlot's own settings).
+#[derive(Debug, Clone, Default, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Sampling {
+    /// > 0; divides the logits.
+    pub temperature: Option<f32>,
+    /// Keep the k most likely tokens; 0 keeps all.
+    pub top_k: Option<usize>,
+    /// Nucleus sampling mass in (0, 1].
+    pub top_p: Option<f32>,
+    /// Always take the most likely token.
+    #[serde(default)]
+    pub greedy: bool,
+}
+
+/// Fields every generation request has.
+#[derive(Debug, Clone, Default, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GenerationOptions {
+    /// Number of samples (decoded in one batch); default 1.
+    pub n: Option<usize>,
+    /// Random when absent; always echoed in the response. Same request + same seed = same result.
+    pub seed: Option<u64>,
+    /// Answer length limit in tokens (default and maximum: the bundle's limit for the task).
+    pub max_tokens: Option<usize>,
+    /// Content tokens before the answer may end (motions: 0.2 s each), at most max_tokens.
+    pub min_tokens: Option<usize>,
+    #[serde(default)]
+    pub sampling: Sampling,
+}
+
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RobotMotionRequest {
+    /// The command, e.g. "walk forward, then turn left".
+    pub text: String,
+    /// Force the gait: "trot" or "gallop" (otherwise the model picks it from the phrasing).
+    pub gait: Option<String>,
+    #[serde(default)]
+    pub options: GenerationOptions,
+    /// Send server-sent events as motion is decoded.
+    #[serde(default)]
+    pub stream: bool,
+}
+
+/// A goal position in metres in the start frame (x forward, y left).
+#[derive(Debug, Clone, Copy, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GoalPoint {
+    pub x: f32,
+    pub y: f32,
+}
+
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RobotGoalRequest {
+    /// The goal as a position; give this or `cell`.
+    pub goal: Option<GoalPoint>,
+    /// The goal as a grid cell (row * 28 + col; see GET /v1/models).
+    pub cell: Option<u32>,
+    #[serde(default)]
+    pub options: GenerationOptions,
+    #[serde(default)]
+    pub stream: bool,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum HumanFormat {
+    /// JSON with joint positions.
+    #[default]
+    Json,
+    /// A BVH file of the first sample (Blender, Maya, MotionBuilder, Unity).
+    Bvh,
+}
+
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HumanMotionRequest {
+    /// A description of the motion, e.g. "a person waves with their right hand".
+    pub text: String,
+    /// Include the raw 263-d HumanML3D features of each frame.
+    #[serde(default)]
+    pub include_features: bool,
+    #[serde(default)]
+    pub format: HumanFormat,
+    #[serde(default)]
+    pub options: GenerationOptions,
+    #[serde(default)]
+    pub stream: bool,
+}
+
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HumanAnswerRequest {
+    /// A situational question, e.g. "How would someone greet a friend across the street?".
+    pub question: String,
+    #[serde(default)]
+    pub include_features: bool,
+    #[serde(default)]
+    pub format: HumanFormat,
+    #[serde(default)]
+    pub options: GenerationOptions,
+    #[serde(default)]
+    pub stream: bool,
+}
+
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HumanCaptionRequest {
+    /// Joint positions [frames][22][3] (metres, Y up); give exactly one of joints, features, tokens.
+    pub joints: Option<Vec<Vec<[f32; 3]>>>,
+    /// HumanML3D features [frames][263] (not normalised).
+    pub features: Option<Vec<Vec<f32>>>,
+    /// Human motion codes.
+    pub tokens: Option<Vec<u32>>,
+    #[serde(default)]
+    pub options: GenerationOptions,
+}
+
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RobotCaptionRequest {
+    /// Body velocities [frames][3] = (v_forward, v_left, yaw_rate) at 20 fps; or give tokens.
+    pub velocities: Option<Vec<[f32; 3]>>,
+    /// Robot motion codes.
+    pub tokens: Option<Vec<u32>>,
+    #[serde(default)]
+    pub options: GenerationOptions,
+}
+
+impl From<&GenerationOptions> for ClientOptions {
+    fn from(o: &GenerationOptions) -> Self {
+        ClientOptions {
+            n: o.n,
+            seed: o.seed,
+            max_tokens: o.max_tokens,
+            min_tokens: o.min_tokens,
+            temperature: o.sampling.temperature,
+            top_k: o.sampling.top_k,
+            top_p: o.sampling.top_p,
+            greedy: o.sampling.greedy,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Gait {
+    Trot,
+    Gallop,
+}
+
+impl From<template::Gait> for Gait {
+    fn from(g: template::Gait) -> Self {
+        match g {
+            template::Gait::Trot => Gait::Trot,
+            template::Gait::Gallop => Gait::Gallop,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum FinishReason {
+    /// The model emitted the task's end token.
+    EndToken,
+    /// The answer reached its length limit.
+    Length,
+}
+
+impl From<stepper::FinishReason> for FinishReason {
+    fn from(f: stepper::FinishReason) -> Self {
+        match f {
+            stepper::FinishReason::EndToken => FinishReason::EndToken,
+            stepper::FinishReason::Length => FinishReason::Length,
+        }
+    }
+}
+
+/// A planar pose in the start frame (x forward, y left, metres). The heading is not wrapped:
+/// it is the total turn in radians (counter-clockwise positive), so two full turns read 4 pi.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, ToSchema)]
+pub struct Pose2 {
+    pub x: f32,
+    pub y: f32,
+    pub heading: f32,
+}
+
+impl From<robot::Pose2> for Pose2 {
+    fn from(p: robot::Pose2) -> Self {
+        Pose2 {
+            x: p.x,
+            y: p.y,
+            heading: p.heading,
+        }
+    }
+}
+
+/// Where a goal-task sample ended relative to its goal cell.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct GoalOutcome {
+    pub cell: u32,
+    /// The cell of the end position (None: outside the grid).
+    pub end_cell: Option<u32>,
+    pub reached: bool,
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct RobotSample {
+    pub gait: Option<Gait>,
+    /// Robot motion codes (VQ-VAE codebook indices).
+    pub tokens: Vec<u32>,
+    pub finish_reason: FinishReason,
+    pub fps: f32,
+    pub duration_s: f32,
+    /// Per frame (v_forward m/s, v_left m/s, yaw_rate rad/s) in the body frame.
+    #[schema(value_type = Vec<Vec<f32>>)]
+    pub velocities: Vec<[f32; 3]>,
+    /// Per frame end, (x, y, heading) in the start frame (x forward, y left).
+    #[schema(value_type = Vec<Vec<f32>>)]
+    pub path: Vec<[f32; 3]>,
+    pub end_pose: Pose2,
+    /// Goal requests only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub goal: Option<GoalOutcome>,
+}
+
+impl From<output::RobotSample> for RobotSample {
+    fn from(s: output::RobotSample) -> Self {
+        RobotSample {
+            gait: s.gait.map(Gait::from),
+            tokens: s.tokens,
+            finish_reason: s.finish_reason.into(),
+            fps: s.fps,
+            duration_s: s.duration_s,
+            velocities: s.velocities.iter().map(|v| v.to_array()).collect(),
+            path: s.path.iter().map(|p| [p.x, p.y, p.heading]).collect(),
+            end_pose: s.end_pose.into(),
+            goal: s.goal.map(|g| GoalOutcome {
+                cell: g.cell,
+                end_cell: g.end_cell,
+                reached: g.reached,
+            }),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct HumanSample {
+    /// Human motion codes (VQ-VAE codebook indices).
+    pub tokens: Vec<u32>,
+    pub finish_reason: FinishReason,
+    pub fps: f32,
+    pub duration_s: f32,
+    /// [frames][22][3], metres, Y up.
+    #[schema(value_type = Vec<Vec<Vec<f32>>>)]
+    pub joints: Vec<[[f32; 3]; 22]>,
+    /// Raw 263-d HumanML3D features per frame.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub features: Option<Vec<Vec<f32>>>,
+}
+
+impl From<output::HumanSample> for HumanSample {
+    fn from(s: output::HumanSample) -> Self {
+        HumanSample {
+            tokens: s.tokens,
+            finish_reason: s.finish_reason.into(),
+            fps: s.fps,
+            duration_s: s.duration_s,
+            joints: s.joints,
+            features: s.features,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct CaptionSample {
+    pub text: String,
+    pub finish_reason: FinishReason,
+}
+
+impl From<output::CaptionSample> for CaptionSample {
+    fn from(s: output::CaptionSample) -> Self {
+        CaptionSample {
+            text: s.text,
+            finish_reason: s.finish_reason.into(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct RequestStats {
+    pub prompt_tokens: usize,
+    pub generated_tokens: usize,
+    pub queue_ms: f64,
+    pub inference_ms: f64,
+    pub total_ms: f64,
+}
+
+impl<T> From<&Report<T>> for RequestStats {
+    fn from(r: &Report<T>) -> Self {
+        let s = r.stats;
+        RequestStats {
+            prompt_tokens: s.prompt_tokens,
+            generated_tokens: s.generated_tokens,
+            queue_ms: s.queue_ms,
+            inference_ms: s.inference_ms,
+            total_ms: s.total_ms,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct RobotMotionResponse {
+    pub id: u64,
+    pub task: String,
+    pub seed: u64,
+    pub samples: Vec<RobotSample>,
+    pub stats: RequestStats,
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct HumanMotionResponse {
+    pub id: u64,
+    pub task: String,
+    pub seed: u64,
+    pub samples: Vec<HumanSample>,
+    pub stats: RequestStats,
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct CaptionResponse {
+    pub id: u64,
+    pub task: String,
+    pub seed: u64,
+    /// The motion codes the caption was generated from.
+    pub input_tokens: Vec<u32>,
+    pub samples: Vec<CaptionSample>,
+    pub stats: RequestStats,
+}
+
+impl From<Finished<output::RobotSample>> for RobotMotionResponse {
+    fn from(f: Finished<output::RobotSample>) -> Self {
+        RobotMotionResponse {
+            id: f.id,
+            task: f.task.into(),
+            seed: f.seed,
+            stats: (&f.report).into(),
+            samples: f.report.samples.into_iter().map(Into::into).collect(),
+        }
+    }
+}
+
+impl From<Finished<output::HumanSample>> for HumanMotionResponse {
+    fn from(f: Finished<output::HumanSample>) -> Self {
+        HumanMotionResponse {
+            id: f.id,
+            task: f.task.into(),
+            seed: f.seed,
+            stats: (&f.report).into(),
+            samples: f.report.samples.into_iter().map(Into::into).collect(),
+        }
+    }
+}
+
+impl From<Finished<output::CaptionSample>> for CaptionResponse {
+    fn from(f: Finished<output::CaptionSample>) -> Self {
+        CaptionResponse {
+            id: f.id,
+            task: f.task.into(),
+            seed: f.seed,
+            stats: (&f.report).into(),
+            input_tokens: f.report.input_codes,
+            samples: f.report.samples.into_iter().map(Into::into).collect(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct ModelsResponse {
+    pub name: String,
+    pub description: String,
+    pub text_vocabulary: String,
+    pub vocab_size: u32,
+    pub tasks: Vec<String>,
+    pub gaits: Vec<String>,
+    pub fps: f32,
+    pub frames_per_token: usize,
+    pub limits: Limits,
+    pub goal_grid: GoalGridInfo,
+    pub gpt: GptInfo,
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct Limits {
+    pub max_samples: usize,
+    pub max_text_chars: usize,
+    pub max_prompt_tokens: usize,
+    pub max_human_tokens: usize,
+    pub max_robot_tokens: usize,
+    pub max_caption_tokens: usize,
+    pub max_batch_size: usize,
+    pub max_queue: usize,
+    pub max_body_bytes: usize,
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct GoalGridInfo {
+    pub size_m: f32,
+    pub cell_m: f32,
+    pub cells: u32,
+    /// How cells are numbered.
+    pub order: String,
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct GptInfo {
+    pub n_layer: usize,
+    pub n_head: usize,
+    pub n_embd: usize,
+    pub n_positions: usize,
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct HealthResponse {
+    pub status: String,
+    pub queued: usize,
+    pub active_requests: usize,
+    pub active_samples: usize,
+    pub max_queue: usize,
+    pub draining: bool,
+}
