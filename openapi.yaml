@@ -547,7 +547,7 @@ components:
           type: string
           description: |-
             Stable machine-readable code: malformed_json, payload_too_large, unsupported_media_type,
-            invalid_request, overloaded, unavailable, timeout, internal.
+            invalid_request, not_found, overloaded, unavailable, timeout, internal.
         message:
           type: string
     FinishReason:

@@ -302,7 +302,9 @@ fn bad_input_gives_clear_errors() {
     assert!(gen(&["--task", "goal", "--goal", "9,0"]).contains("outside"));
     assert!(gen(&["--task", "robot"]).contains("--text"));
     assert!(gen(&["--task", "robot", "--text", "go", "--gait", "hop"]).contains("unknown gait"));
-    assert!(gen(&["--task", "robot", "--text", "go", "-n", "0"]).contains("samples"));
+    assert!(
+        gen(&["--task", "robot", "--text", "go", "-n", "0"]).contains("n must be between 1 and")
+    );
     assert!(
         gen(&["--task", "robot", "--text", "go", "--temperature", "0"]).contains("temperature")
     );

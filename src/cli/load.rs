@@ -194,6 +194,7 @@ async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
         body_limit: 1 << 20,
         drain_delay: Duration::ZERO,
         shutdown_grace: Duration::from_secs(1),
+        cors_origins: Vec::new(),
     };
     tokio::spawn(async move {
         if let Err(e) = serve(engine, None, options).await {

@@ -73,6 +73,10 @@ pub struct ServeArgs {
     /// How long running requests may finish after SIGTERM, in seconds.
     #[arg(long, default_value_t = 20, env = "MOTIONGLOT_SHUTDOWN_GRACE_S")]
     shutdown_grace_s: u64,
+    /// Origins (e.g. https://app.example.com) whose browser apps may call the REST API and
+    /// gRPC-Web, comma separated; none by default (same origin only).
+    #[arg(long, value_delimiter = ',', env = "MOTIONGLOT_CORS_ALLOW_ORIGINS")]
+    cors_allow_origin: Vec<String>,
 }
 
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
@@ -129,6 +133,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
             body_limit: args.body_limit,
             drain_delay: Duration::from_millis(args.drain_delay_ms),
             shutdown_grace: Duration::from_secs(args.shutdown_grace_s),
+            cors_origins: args.cors_allow_origin,
         },
     ))
 }

@@ -23,6 +23,8 @@ pub enum ApiError {
     #[error("{0}")]
     Invalid(String),
     #[error("{0}")]
+    NotFound(String),
+    #[error("{0}")]
     Overloaded(String),
     #[error("{0}")]
     Unavailable(String),
@@ -41,7 +43,7 @@ pub struct ErrorBody {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct ErrorDetail {
     /// Stable machine-readable code: malformed_json, payload_too_large, unsupported_media_type,
-    /// invalid_request, overloaded, unavailable, timeout, internal.
+    /// invalid_request, not_found, overloaded, unavailable, timeout, internal.
     pub code: &'static str,
     pub message: String,
 }
@@ -80,6 +82,7 @@ impl ApiError {
             ApiError::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::NotFound(_) => StatusCode::NOT_FOUND,
             ApiError::Overloaded(_) => StatusCode::TOO_MANY_REQUESTS,
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Timeout(_) => StatusCode::GATEWAY_TIMEOUT,
@@ -93,6 +96,7 @@ impl ApiError {
             ApiError::PayloadTooLarge(_) => "payload_too_large",
             ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
             ApiError::Invalid(_) => "invalid_request",
+            ApiError::NotFound(_) => "not_found",
             ApiError::Overloaded(_) => "overloaded",
             ApiError::Unavailable(_) => "unavailable",
             ApiError::Timeout(_) => "timeout",
@@ -161,6 +165,7 @@ impl From<ApiError> for tonic::Status {
             | ApiError::PayloadTooLarge(_)
             | ApiError::UnsupportedMediaType(_)
             | ApiError::Invalid(_) => tonic::Status::invalid_argument(message),
+            ApiError::NotFound(_) => tonic::Status::not_found(message),
             ApiError::Overloaded(_) => tonic::Status::resource_exhausted(message),
             ApiError::Unavailable(_) => tonic::Status::unavailable(message),
             ApiError::Timeout(_) => tonic::Status::deadline_exceeded(message),

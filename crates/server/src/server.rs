@@ -8,6 +8,8 @@ use axum::extract::DefaultBodyLimit;
 use axum::routing::{get, post};
 use axum::Router;
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
+use tower::util::option_layer;
+use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::trace::TraceLayer;
 
 use crate::frontend::Frontend;
@@ -15,9 +17,9 @@ use crate::grpc::{pb, MotionGlotService, StreamConfig, FILE_DESCRIPTOR_SET};
 use crate::rest::{self, AppState};
 use motionglot_core::engine::batcher::Engine;
 
-pub fn router(state: Arc<AppState>) -> Router {
+pub fn router(state: Arc<AppState>, cors: Option<CorsLayer>) -> Router {
     let body_limit = state.body_limit;
-    Router::new()
+    let router = Router::new()
         .route("/v1/robot/motion", post(rest::robot_motion))
         .route("/v1/robot/goal", post(rest::robot_goal))
         .route("/v1/robot/caption", post(rest::robot_caption))
@@ -29,10 +31,44 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/health/ready", get(rest::ready))
         .route("/metrics", get(rest::metrics))
         .route("/openapi.json", get(rest::openapi))
+        .merge(crate::web::routes())
         .fallback(rest::not_found)
         .layer(DefaultBodyLimit::max(body_limit))
-        .layer(TraceLayer::new_for_http())
-        .with_state(state)
+        .layer(TraceLayer::new_for_http());
+    router.layer(option_layer(cors)).with_state(state)
+}
+
+/// Cross-origin access for browser apps on the given origins (none: same origin only). The
+/// headers are those of the REST API and of gRPC-Web.
+pub fn cors(origins: &[String]) -> anyhow::Result<Option<CorsLayer>> {
+    use axum::http::{header, HeaderName, HeaderValue, Method};
+    if origins.is_empty() {
+        return Ok(None);
+    }
+    let origins = origins
+        .iter()
+        .map(|o| HeaderValue::from_str(o).map_err(|e| anyhow::anyhow!("CORS origin {o:?}: {e}")))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let name = HeaderName::from_static;
+    Ok(Some(
+        CorsLayer::new()
+            .allow_origin(AllowOrigin::list(origins))
+            .allow_methods([Method::GET, Method::POST])
+            .allow_headers([
+                header::CONTENT_TYPE,
+                header::AUTHORIZATION,
+                name("x-grpc-web"),
+                name("x-user-agent"),
+                name("grpc-timeout"),
+            ])
+            .expose_headers([
+                header::RETRY_AFTER,
+                name("x-motionglot-seed"),
+                name("grpc-status"),
+                name("grpc-message"),
+            ])
+            .max_age(Duration::from_secs(600)),
+    ))
 }
 
 /// Installs the Prometheus recorder (once per process).
@@ -94,6 +130,8 @@ pub struct ServeOptions {
     /// before it stops accepting connections, so that load balancers notice first.
     pub drain_delay: Duration,
     pub shutdown_grace: Duration,
+    /// Origins whose browser apps may call the API (REST and gRPC-Web).
+    pub cors_origins: Vec<String>,
 }
 
 /// Serves until SIGTERM or Ctrl-C, then drains: readiness fails at once, new requests get 503;
@@ -109,7 +147,8 @@ pub async fn serve(
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let grpc = match options.grpc_addr {
         Some(addr) => {
-            Some(start_grpc(&engine, addr, options.stream.clone(), stop_rx.clone()).await?)
+            let cors = cors(&options.cors_origins)?;
+            Some(start_grpc(&engine, addr, options.stream.clone(), cors, stop_rx.clone()).await?)
         }
         None => None,
     };
@@ -125,7 +164,8 @@ pub async fn serve(
         metrics,
         body_limit: options.body_limit,
     });
-    let server = axum::serve(listener, router(state)).with_graceful_shutdown({
+    let app = router(state, cors(&options.cors_origins)?);
+    let server = axum::serve(listener, app).with_graceful_shutdown({
         let mut stop = stop_rx.clone();
         async move {
             let _ = stop.wait_for(|s| *s).await;
@@ -153,11 +193,13 @@ pub async fn serve(
 
 type GrpcTask = tokio::task::JoinHandle<Result<(), tonic::transport::Error>>;
 
-/// Starts the gRPC service (the API, grpc.health.v1 following readiness, and reflection).
+/// Starts the gRPC service (the API, grpc.health.v1 following readiness, and reflection), with
+/// gRPC-Web for browser clients on the same port.
 async fn start_grpc(
     engine: &Engine,
     addr: SocketAddr,
     stream: StreamConfig,
+    cors: Option<CorsLayer>,
     stop: tokio::sync::watch::Receiver<bool>,
 ) -> anyhow::Result<(SocketAddr, GrpcTask)> {
     let listener = tokio::net::TcpListener::bind(addr).await?;
@@ -175,6 +217,9 @@ async fn start_grpc(
     ));
     let task = tokio::spawn(
         tonic::transport::Server::builder()
+            .accept_http1(true)
+            .layer(option_layer(cors))
+            .layer(tonic_web::GrpcWebLayer::new())
             .add_service(health)
             .add_service(reflection)
             .add_service(api)

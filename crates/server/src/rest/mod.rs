@@ -21,7 +21,7 @@ use motionglot_core::model::template::{Gait, Task};
 use motionglot_core::motion::human::Pose;
 use motionglot_core::motion::robot::BodyVelocity;
 
-use crate::error::{ApiError, ErrorBody, ErrorResponses};
+use crate::error::{ApiError, ErrorResponses};
 use crate::frontend::{ClientOptions, Finished, Frontend};
 use types::*;
 
@@ -367,14 +367,6 @@ pub async fn openapi() -> Json<utoipa::openapi::OpenApi> {
 }
 
 /// Unknown routes get the service's error body too.
-pub async fn not_found() -> impl IntoResponse {
-    (
-        StatusCode::NOT_FOUND,
-        Json(ErrorBody {
-            error: crate::error::ErrorDetail {
-                code: "not_found",
-                message: "no such endpoint".into(),
-            },
-        }),
-    )
+pub async fn not_found() -> ApiError {
+    ApiError::NotFound("no such endpoint".into())
 }
