@@ -1,0 +1,157 @@
+//! The ragged KV cache (one per sequence, any lengths side by side in a batch) and the
+//! attention of new tokens over it, computed on plain slices.
+
+use candle_core::{Device, Tensor};
+
+use super::Config;
+
+/// Keys and values of one layer of one sequence, `[len, n_embd]` row-major (heads side by side).
+#[derive(Debug, Default)]
+struct LayerCache {
+    keys: Vec<f32>,
+    values: Vec<f32>,
+}
+
+/// The attention cache of one sequence. Dropping it is how a sequence leaves the batch.
+#[derive(Debug)]
+pub struct KvCache {
+    layers: Vec<LayerCache>,
+    len: usize,
+}
+
+impl KvCache {
+    pub(super) fn new(n_layer: usize) -> Self {
+        Self {
+            layers: (0..n_layer).map(|_| LayerCache::default()).collect(),
+            len: 0,
+        }
+    }
+
+    /// Number of tokens already in the cache (the position of the next token).
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Forgets every token from position `len` on (a forward call overwrites what lies beyond).
+    pub fn rewind(&mut self, len: usize) {
+        self.len = self.len.min(len);
+    }
+
+    /// Counts `tokens` more positions as cached, once every layer has stored them.
+    pub(super) fn advance(&mut self, tokens: usize) {
+        self.len += tokens;
+    }
+}
+
+/// One sequence's part of a forward call: its cache and the tokens that follow what it holds.
+pub struct SequenceStep<'a> {
+    pub cache: &'a mut KvCache,
+    pub tokens: &'a [u32],
+}
+
+/// Attention of every sequence's new tokens over its cached and new keys, after appending the
+/// new keys and values to the caches of layer `layer` (`qkv` is `[new tokens, 3 * n_embd]`).
+/// The arithmetic is tiny next to the dense layers (one query row per decoding sequence), so
+/// it runs on plain slices: as candle ops it would be ~20 small tensor ops per sequence and
+/// layer, whose overhead dominated large batches.
+pub(super) fn attend_new_tokens(
+    cfg: &Config,
+    qkv: &Tensor,
+    layer: usize,
+    batch: &mut [SequenceStep<'_>],
+    device: &Device,
+) -> candle_core::Result<Tensor> {
+    let c = cfg.n_embd;
+    let rows = qkv.dim(0)?;
+    let qkv = qkv.flatten_all()?.to_vec1::<f32>()?;
+    let scale = if cfg.scale_attn_weights {
+        1.0 / (cfg.head_dim() as f32).sqrt()
+    } else {
+        1.0
+    };
+    let mut out = vec![0f32; rows * c];
+    let mut row = 0;
+    for step in batch.iter_mut() {
+        let past = step.cache.len;
+        let cache = &mut step.cache.layers[layer];
+        cache.keys.truncate(past * c);
+        cache.values.truncate(past * c);
+        for r in row..row + step.tokens.len() {
+            let base = r * 3 * c;
+            cache.keys.extend_from_slice(&qkv[base + c..base + 2 * c]);
+            cache
+                .values
+                .extend_from_slice(&qkv[base + 2 * c..base + 3 * c]);
+        }
+        for i in 0..step.tokens.len() {
+            let r = row + i;
+            let query = &qkv[r * 3 * c..r * 3 * c + c];
+            attend(
+                cfg,
+                query,
+                cache,
+                past + i + 1,
+                scale,
+                &mut out[r * c..(r + 1) * c],
+            );
+        }
+        row += step.tokens.len();
+    }
+    Tensor::from_vec(out, (rows, c), device)
+}
+
+/// Softmax attention of one query row (all heads) over the first `visible` cached positions.
+fn attend(
+    cfg: &Config,
+    query: &[f32],
+    cache: &LayerCache,
+    visible: usize,
+    scale: f32,
+    out: &mut [f32],
+) {
+    let (c, d) = (cfg.n_embd, cfg.head_dim());
+    let mut scores = vec![0f32; visible];
+    for h in 0..cfg.n_head {
+        let q = &query[h * d..(h + 1) * d];
+        let mut max = f32::NEG_INFINITY;
+        for (t, score) in scores.iter_mut().enumerate() {
+            let k = &cache.keys[t * c + h * d..t * c + (h + 1) * d];
+            *score = dot(q, k) * scale;
+            max = max.max(*score);
+        }
+        let mut total = 0.0;
+        for score in scores.iter_mut() {
+            *score = (*score - max).exp();
+            total += *score;
+        }
+        let o = &mut out[h * d..(h + 1) * d];
+        for (t, &p) in scores.iter().enumerate() {
+            let v = &cache.values[t * c + h * d..t * c + (h + 1) * d];
+            let w = p / total;
+            for (acc, &x) in o.iter_mut().zip(v) {
+                *acc += w * x;
+            }
+        }
+    }
+}
+
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    // Eight partial sums let the compiler vectorise without reassociating one long chain.
+    let mut acc = [0f32; 8];
+    let chunks = a.len() / 8 * 8;
+    for (ca, cb) in a[..chunks].chunks_exact(8).zip(b[..chunks].chunks_exact(8)) {
+        for j in 0..8 {
+            acc[j] += ca[j] * cb[j];
+        }
+    }
+    let tail: f32 = a[chunks..]
+        .iter()
+        .zip(&b[chunks..])
+        .map(|(x, y)| x * y)
+        .sum();
+    acc.iter().sum::<f32>() + tail
+}
