@@ -1,0 +1,472 @@
+//! GPT-2 (the HF `GPT2LMHeadModel` layout) with a ragged, batched KV cache.
+//!
+//! One forward call takes any number of sequences, each contributing any number of new tokens
+//! (a prompt being prefilled or a single decode token), so a serving engine can let sequences
+//! join and leave a running batch between decode steps. The dense layers run once over all new
+//! tokens of the batch; attention runs per sequence against that sequence's own cache, which is
+//! why sequences of different lengths need no padding.
+//!
+//! The shape follows candle-transformers: a [`Config`] mirroring the HF config, [`Gpt2::load`]
+//! and [`Gpt2::forward`] here; the submodules hold the layers (`layers`), the ragged KV cache
+//! with its slice-based attention (`attention`), the vocabulary-subset head (`head`) and the
+//! dense, differentiable forward used for training (`dense`).
+
+mod attention;
+mod dense;
+mod head;
+mod layers;
+
+use candle_core::{DType, Device, Module, Tensor};
+use candle_nn::{LayerNorm, VarBuilder};
+use serde::{Deserialize, Serialize};
+
+use attention::attend_new_tokens;
+use layers::{layer_norm, Block};
+
+pub use attention::{KvCache, SequenceStep};
+pub use head::HeadRows;
+
+/// The fields of an HF GPT-2 `config.json` that the forward pass depends on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Config {
+    pub vocab_size: usize,
+    pub n_positions: usize,
+    pub n_embd: usize,
+    pub n_layer: usize,
+    pub n_head: usize,
+    #[serde(default)]
+    pub n_inner: Option<usize>,
+    #[serde(default = "default_activation")]
+    pub activation_function: String,
+    #[serde(default = "default_layer_norm_epsilon")]
+    pub layer_norm_epsilon: f64,
+    #[serde(default = "default_true")]
+    pub tie_word_embeddings: bool,
+    #[serde(default = "default_true")]
+    pub scale_attn_weights: bool,
+    /// Where plain LM generation stops (HF `generate` stops there too).
+    #[serde(default)]
+    pub eos_token_id: Option<u32>,
+}
+
+fn default_activation() -> String {
+    "gelu_new".to_string()
+}
+fn default_layer_norm_epsilon() -> f64 {
+    1e-5
+}
+fn default_true() -> bool {
+    true
+}
+
+impl Config {
+    /// GPT-2 small (124M) with the given vocabulary size.
+    pub fn gpt2_small(vocab_size: usize) -> Self {
+        Self::with_shape(vocab_size, 1024, 768, 12, 12)
+    }
+
+    pub fn with_shape(
+        vocab_size: usize,
+        n_positions: usize,
+        n_embd: usize,
+        n_layer: usize,
+        n_head: usize,
+    ) -> Self {
+        Self {
+            vocab_size,
+            n_positions,
+            n_embd,
+            n_layer,
+            n_head,
+            n_inner: None,
+            activation_function: default_activation(),
+            layer_norm_epsilon: default_layer_norm_epsilon(),
+            tie_word_embeddings: true,
+            scale_attn_weights: true,
+            eos_token_id: None,
+        }
+    }
+
+    pub fn inner_dim(&self) -> usize {
+        self.n_inner.unwrap_or(4 * self.n_embd)
+    }
+
+    pub fn head_dim(&self) -> usize {
+        self.n_embd / self.n_head
+    }
+
+    pub fn validate(&self) -> Result<(), GptError> {
+        let positive = [
+            ("vocab_size", self.vocab_size),
+            ("n_positions", self.n_positions),
+            ("n_embd", self.n_embd),
+            ("n_layer", self.n_layer),
+            ("n_head", self.n_head),
+        ];
+        if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
+            return Err(GptError::Config(format!("{name} must be positive")));
+        }
+        if !self.n_embd.is_multiple_of(self.n_head) {
+            return Err(GptError::Config(format!(
+                "n_embd {} is not divisible by n_head {}",
+                self.n_embd, self.n_head
+            )));
+        }
+        // HF's "gelu_new", "gelu_pytorch_tanh" and "gelu_fast" are all the tanh approximation.
+        if !matches!(
+            self.activation_function.as_str(),
+            "gelu_new" | "gelu_pytorch_tanh" | "gelu_fast" | "gelu"
+        ) {
+            return Err(GptError::Config(format!(
+                "activation_function {:?} is not supported (gelu_new, gelu)",
+                self.activation_function
+            )));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum GptError {
+    #[error("invalid GPT-2 config: {0}")]
+    Config(String),
+    #[error("token id {id} is outside the vocabulary of {vocab_size}")]
+    TokenOutOfRange { id: u32, vocab_size: usize },
+    #[error("sequence would reach {needed} positions, the model has {max}")]
+    ContextOverflow { needed: usize, max: usize },
+    #[error("a forward call needs at least one sequence with at least one new token")]
+    EmptyBatch,
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+/// Which hidden states a forward call returns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outputs {
+    /// One row per sequence: the state after its last new token (what decoding needs).
+    LastPerSequence,
+    /// One row per new token, sequences one after the other (for scoring and training).
+    AllPositions,
+}
+
+#[derive(Debug, Clone)]
+pub struct Gpt2 {
+    wte: Tensor,
+    wpe: Tensor,
+    blocks: Vec<Block>,
+    ln_f: LayerNorm,
+    /// `[n_embd, vocab]`: the (tied or separate) output embedding, transposed once at load.
+    lm_head_t: Tensor,
+    config: Config,
+    device: Device,
+}
+
+impl Gpt2 {
+    /// Loads weights named as in an HF checkpoint, with or without the `transformer.` prefix
+    /// (the attention-mask buffers `attn.bias` / `attn.masked_bias` are simply never read).
+    pub fn load(vb: VarBuilder, cfg: &Config) -> Result<Self, GptError> {
+        cfg.validate()?;
+        let device = vb.device().clone();
+        let body = if vb.contains_tensor("transformer.wte.weight") {
+            vb.pp("transformer")
+        } else {
+            vb.clone()
+        };
+        let wte = body
+            .get((cfg.vocab_size, cfg.n_embd), "wte.weight")?
+            .to_dtype(DType::F32)?;
+        let wpe = body
+            .get((cfg.n_positions, cfg.n_embd), "wpe.weight")?
+            .to_dtype(DType::F32)?;
+        let blocks = (0..cfg.n_layer)
+            .map(|i| Block::load(body.pp(format!("h.{i}")), cfg))
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let ln_f = layer_norm(body.pp("ln_f"), cfg.n_embd, cfg.layer_norm_epsilon)?;
+        let lm_head = if !cfg.tie_word_embeddings && vb.contains_tensor("lm_head.weight") {
+            vb.get((cfg.vocab_size, cfg.n_embd), "lm_head.weight")?
+                .to_dtype(DType::F32)?
+        } else {
+            wte.clone()
+        };
+        let lm_head_t = lm_head.t()?.contiguous()?;
+        Ok(Self {
+            wte,
+            wpe,
+            blocks,
+            ln_f,
+            lm_head_t,
+            config: cfg.clone(),
+            device,
+        })
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    pub fn new_cache(&self) -> KvCache {
+        KvCache::new(self.config.n_layer)
+    }
+
+    /// Runs the new tokens of every sequence through the model, appending them to the caches,
+    /// and returns final-layer-norm hidden states as chosen by `outputs`.
+    pub fn forward(
+        &self,
+        batch: &mut [SequenceStep<'_>],
+        outputs: Outputs,
+    ) -> Result<Tensor, GptError> {
+        self.validate_batch(batch)?;
+        let mut hidden = self.embed(batch)?;
+        for (layer, block) in self.blocks.iter().enumerate() {
+            hidden = self.block_forward(block, layer, &hidden, batch)?;
+        }
+        for step in batch.iter_mut() {
+            step.cache.advance(step.tokens.len());
+        }
+        let hidden = match outputs {
+            Outputs::AllPositions => hidden,
+            Outputs::LastPerSequence => {
+                let mut last = Vec::with_capacity(batch.len());
+                let mut end = 0u32;
+                for step in batch.iter() {
+                    end += step.tokens.len() as u32;
+                    last.push(end - 1);
+                }
+                let index = Tensor::new(last, &self.device)?;
+                hidden.index_select(&index, 0)?
+            }
+        };
+        Ok(self.ln_f.forward(&hidden)?)
+    }
+
+    /// Full-vocabulary logits `[rows, vocab]` for hidden states `[rows, n_embd]`.
+    pub fn logits(&self, hidden: &Tensor) -> Result<Tensor, GptError> {
+        Ok(hidden.matmul(&self.lm_head_t)?)
+    }
+
+    /// Prepares a head over a subset of the vocabulary; build it once per legal-token set.
+    pub fn head_rows(&self, ids: &[u32]) -> Result<HeadRows, GptError> {
+        self.check_tokens(ids)?;
+        Ok(HeadRows::select(&self.lm_head_t, ids)?)
+    }
+
+    fn check_tokens(&self, ids: &[u32]) -> Result<(), GptError> {
+        let vocab_size = self.config.vocab_size;
+        match ids.iter().find(|&&id| id as usize >= vocab_size) {
+            Some(&id) => Err(GptError::TokenOutOfRange { id, vocab_size }),
+            None => Ok(()),
+        }
+    }
+
+    fn validate_batch(&self, batch: &[SequenceStep<'_>]) -> Result<(), GptError> {
+        if batch.is_empty() || batch.iter().any(|s| s.tokens.is_empty()) {
+            return Err(GptError::EmptyBatch);
+        }
+        for step in batch {
+            self.check_tokens(step.tokens)?;
+            let needed = step.cache.len() + step.tokens.len();
+            if needed > self.config.n_positions {
+                return Err(GptError::ContextOverflow {
+                    needed,
+                    max: self.config.n_positions,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn embed(&self, batch: &[SequenceStep<'_>]) -> candle_core::Result<Tensor> {
+        let mut tokens = Vec::new();
+        let mut positions = Vec::new();
+        for step in batch {
+            tokens.extend_from_slice(step.tokens);
+            let start = step.cache.len() as u32;
+            positions.extend(start..start + step.tokens.len() as u32);
+        }
+        let tokens = Tensor::new(tokens, &self.device)?;
+        let positions = Tensor::new(positions, &self.device)?;
+        self.wte
+            .index_select(&tokens, 0)?
+            .add(&self.wpe.index_select(&positions, 0)?)
+    }
+
+    fn block_forward(
+        &self,
+        block: &Block,
+        layer: usize,
+        hidden: &Tensor,
+        batch: &mut [SequenceStep<'_>],
+    ) -> candle_core::Result<Tensor> {
+        let qkv = block.c_attn.forward(&block.ln_1.forward(hidden)?)?;
+        let attended = attend_new_tokens(&self.config, &qkv, layer, batch, &self.device)?;
+        let hidden = (hidden + block.attn_proj.forward(&attended)?)?;
+        let mlp = block
+            .mlp_proj
+            .forward(&block.c_fc.forward(&block.ln_2.forward(&hidden)?)?.gelu()?)?;
+        hidden + mlp
+    }
+}
+
+/// Loads an HF GPT-2 directory (`config.json` + `model.safetensors`).
+pub fn load_hf_dir(dir: &std::path::Path, device: &Device) -> anyhow::Result<Gpt2> {
+    use anyhow::Context;
+    let config_path = dir.join("config.json");
+    let text = std::fs::read_to_string(&config_path)
+        .with_context(|| format!("reading {}", config_path.display()))?;
+    let config: Config = serde_json::from_str(&text)
+        .with_context(|| format!("parsing {}", config_path.display()))?;
+    let weights = dir.join("model.safetensors");
+    if !weights.is_file() {
+        anyhow::bail!("{}: file not found", weights.display());
+    }
+    // SAFETY: the file is memory-mapped read-only and not modified while the model is alive.
+    let vb = unsafe { VarBuilder::from_mmaped_safetensors(&[&weights], DType::F32, device)? };
+    Gpt2::load(vb, &config).with_context(|| format!("loading {}", weights.display()))
+}
+
+#[cfg(test)]
+mod testing;
+
+#[cfg(test)]
+mod tests {
+    use candle_core::D;
+
+    use super::testing::{ids, max_abs_diff, tiny};
+    use super::*;
+
+    fn greedy(model: &Gpt2, prompts: &[Vec<u32>], steps: usize) -> Vec<Vec<u32>> {
+        let mut caches: Vec<KvCache> = prompts.iter().map(|_| model.new_cache()).collect();
+        let mut next: Vec<Vec<u32>> = prompts.to_vec();
+        let mut out = vec![Vec::new(); prompts.len()];
+        for _ in 0..steps {
+            let mut batch: Vec<SequenceStep> = caches
+                .iter_mut()
+                .zip(&next)
+                .map(|(cache, tokens)| SequenceStep { cache, tokens })
+                .collect();
+            let hidden = model.forward(&mut batch, Outputs::LastPerSequence).unwrap();
+            let logits = model.logits(&hidden).unwrap();
+            let argmax = logits.argmax(D::Minus1).unwrap().to_vec1::<u32>().unwrap();
+            for (i, id) in argmax.into_iter().enumerate() {
+                out[i].push(id);
+                next[i] = vec![id];
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn logits_match_hf_for_every_position() {
+        let Some((model, io)) = tiny() else { return };
+        for seq in ["seq0", "seq1"] {
+            let tokens = ids(&io, &format!("{seq}_ids"));
+            let mut cache = model.new_cache();
+            let mut batch = [SequenceStep {
+                cache: &mut cache,
+                tokens: &tokens,
+            }];
+            let hidden = model.forward(&mut batch, Outputs::AllPositions).unwrap();
+            let logits = model.logits(&hidden).unwrap();
+            let diff = max_abs_diff(&logits, &io[&format!("{seq}_logits")]);
+            assert!(diff < 1e-4, "{seq}: max logit difference {diff}");
+        }
+    }
+
+    #[test]
+    fn greedy_tokens_match_hf_alone_and_batched() {
+        let Some((model, io)) = tiny() else { return };
+        let prompts = vec![ids(&io, "seq0_ids"), ids(&io, "seq1_ids")];
+        let expected = vec![ids(&io, "seq0_greedy16"), ids(&io, "seq1_greedy16")];
+        for (prompt, want) in prompts.iter().zip(&expected) {
+            assert_eq!(&greedy(&model, std::slice::from_ref(prompt), 16)[0], want);
+        }
+        assert_eq!(greedy(&model, &prompts, 16), expected);
+    }
+
+    #[test]
+    fn sequences_can_join_a_running_batch() {
+        let Some((model, io)) = tiny() else { return };
+        let (p0, p1) = (ids(&io, "seq0_ids"), ids(&io, "seq1_ids"));
+        // seq0 decodes alone for 3 steps, then seq1's prefill joins seq0's 4th decode step.
+        let mut c0 = model.new_cache();
+        let mut c1 = model.new_cache();
+        let mut next0 = p0.clone();
+        let mut got0 = Vec::new();
+        for _ in 0..3 {
+            let mut batch = [SequenceStep {
+                cache: &mut c0,
+                tokens: &next0,
+            }];
+            let h = model.forward(&mut batch, Outputs::LastPerSequence).unwrap();
+            let id = model
+                .logits(&h)
+                .unwrap()
+                .argmax(D::Minus1)
+                .unwrap()
+                .to_vec1::<u32>()
+                .unwrap()[0];
+            got0.push(id);
+            next0 = vec![id];
+        }
+        let mut batch = [
+            SequenceStep {
+                cache: &mut c0,
+                tokens: &next0,
+            },
+            SequenceStep {
+                cache: &mut c1,
+                tokens: &p1,
+            },
+        ];
+        let h = model.forward(&mut batch, Outputs::LastPerSequence).unwrap();
+        let ids_now = model
+            .logits(&h)
+            .unwrap()
+            .argmax(D::Minus1)
+            .unwrap()
+            .to_vec1::<u32>()
+            .unwrap();
+        got0.push(ids_now[0]);
+        assert_eq!(got0, ids(&io, "seq0_greedy16")[..4]);
+        assert_eq!(ids_now[1], ids(&io, "seq1_greedy16")[0]);
+    }
+
+    #[test]
+    fn bad_batches_are_errors() {
+        let Some((model, _)) = tiny() else { return };
+        let mut cache = model.new_cache();
+        let mut empty = [SequenceStep {
+            cache: &mut cache,
+            tokens: &[],
+        }];
+        assert!(matches!(
+            model.forward(&mut empty, Outputs::LastPerSequence),
+            Err(GptError::EmptyBatch)
+        ));
+        let mut cache = model.new_cache();
+        let mut oov = [SequenceStep {
+            cache: &mut cache,
+            tokens: &[51694],
+        }];
+        assert!(matches!(
+            model.forward(&mut oov, Outputs::LastPerSequence),
+            Err(GptError::TokenOutOfRange { .. })
+        ));
+        let long = vec![1u32; 129];
+        let mut cache = model.new_cache();
+        let mut overflow = [SequenceStep {
+            cache: &mut cache,
+            tokens: &long,
+        }];
+        assert!(matches!(
+            model.forward(&mut overflow, Outputs::LastPerSequence),
+            Err(GptError::ContextOverflow { .. })
+        ));
+        // A failed call leaves the cache usable.
+        assert_eq!(cache.len(), 0);
+    }
+}
