@@ -89,6 +89,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: An API key is required (the server runs with keys) and was missing or not valid
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '413':
           description: Request body too large
           content:
@@ -157,6 +163,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: An API key is required (the server runs with keys) and was missing or not valid
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '413':
           description: Request body too large
           content:
@@ -221,6 +233,12 @@ paths:
                 $ref: '#/components/schemas/HumanMotionResponse'
         '400':
           description: Malformed JSON
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: An API key is required (the server runs with keys) and was missing or not valid
           content:
             application/json:
               schema:
@@ -305,6 +323,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: An API key is required (the server runs with keys) and was missing or not valid
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '413':
           description: Request body too large
           content:
@@ -373,6 +397,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: An API key is required (the server runs with keys) and was missing or not valid
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
         '413':
           description: Request body too large
           content:
@@ -437,6 +467,12 @@ paths:
                 $ref: '#/components/schemas/RobotMotionResponse'
         '400':
           description: Malformed JSON
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+        '401':
+          description: An API key is required (the server runs with keys) and was missing or not valid
           content:
             application/json:
               schema:
@@ -547,7 +583,7 @@ components:
           type: string
           description: |-
             Stable machine-readable code: malformed_json, payload_too_large, unsupported_media_type,
-            invalid_request, not_found, overloaded, unavailable, timeout, internal.
+            invalid_request, not_found, unauthorized, overloaded, unavailable, timeout, internal.
         message:
           type: string
     FinishReason:

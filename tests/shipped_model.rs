@@ -142,3 +142,45 @@ fn every_task_answers() {
     ]);
     assert!(!caption["samples"][0]["text"].as_str().unwrap().is_empty());
 }
+
+/// Prompts of every task, as the engine builds them, followed by answers the model gave.
+fn task_prompts(bundle: &motionglot_core::model::bundle::ModelBundle) -> Vec<Vec<u32>> {
+    use motionglot_core::model::template::{Task, TaskInput};
+    let text = |t: &str| TaskInput::Text(t.to_string());
+    [
+        (Task::Robot, text("walk forward, then turn left")),
+        (Task::Robot, text("happily walk backward for two meters")),
+        (Task::Human, text("a person waves with the right hand")),
+        (
+            Task::Answer,
+            text("How would someone greet a friend across the street?"),
+        ),
+        (Task::Goal, TaskInput::GoalCell(468)),
+        (
+            Task::CaptionRobot,
+            TaskInput::RobotCodes(vec![3, 17, 17, 40, 5, 5, 9]),
+        ),
+    ]
+    .into_iter()
+    .map(|(task, input)| {
+        bundle
+            .template
+            .prompt(&bundle.text, task, &input, None)
+            .unwrap()
+    })
+    .collect()
+}
+
+#[test]
+fn q8_0_weights_keep_the_shipped_models_choices() {
+    use motionglot_core::model::bundle::ModelBundle;
+    use motionglot_core::model::gpt2::{logit_agreement, Weights};
+    let device = candle_core::Device::Cpu;
+    let f32 = ModelBundle::load(&bundle(), &device).unwrap();
+    let q8 = ModelBundle::load_with_weights(&bundle(), &device, Weights::Q8_0).unwrap();
+    let a = logit_agreement(&f32.gpt, &q8.gpt, &task_prompts(&f32)).unwrap();
+    eprintln!("q8_0 vs f32 on the shipped model: {a:?}");
+    assert!(a.top1 >= 0.97, "{a:?}");
+    assert!(a.max_error <= 0.05 * a.max_logit, "{a:?}");
+    assert_eq!(a.clear_disagreements, 0, "{a:?}");
+}

@@ -45,8 +45,11 @@ pub fn run(command: BenchCommand) -> anyhow::Result<()> {
 /// One row of figures: full-vocabulary logits (what a text task or HF `generate` computes) and
 /// robot-motion logits only (the 129 rows a motion task needs).
 fn decode(args: DecodeArgs) -> anyhow::Result<()> {
-    let bundle =
-        ModelBundle::load_with_dtype(&args.bundle, &candle_core::Device::Cpu, args.dtype.dtype())?;
+    let bundle = ModelBundle::load_with_weights(
+        &args.bundle,
+        &candle_core::Device::Cpu,
+        args.dtype.weights(),
+    )?;
     let batches = args.batch.clone();
     let motion_rows: Vec<u32> = bundle.template.legal_ids(
         motionglot_core::model::template::Task::Goal,
@@ -55,12 +58,15 @@ fn decode(args: DecodeArgs) -> anyhow::Result<()> {
     let head = bundle.gpt.head_rows(&motion_rows)?;
     for &batch in &batches {
         for (label, restricted) in [("full_vocabulary", false), ("motion_rows", true)] {
+            // Greedy choice included, as in HF `generate`.
             let seconds = time_decode(&bundle.gpt, batch, args.prompt_len, args.new_tokens, |h| {
-                if restricted {
-                    head.logits(h).map(drop)
+                let logits = if restricted {
+                    head.logits(h)?
                 } else {
-                    bundle.gpt.logits(h).map(drop)
-                }
+                    bundle.gpt.logits(h)?
+                };
+                logits.argmax(candle_core::D::Minus1)?.to_vec1::<u32>()?;
+                Ok(())
             })?;
             let tokens = (batch * args.new_tokens) as f64;
             print_json(&json!({

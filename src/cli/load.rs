@@ -169,10 +169,10 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
 }
 
 async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
-    let bundle = Arc::new(ModelBundle::load_with_dtype(
+    let bundle = Arc::new(ModelBundle::load_with_weights(
         &args.bundle,
         &candle_core::Device::Cpu,
-        args.dtype.dtype(),
+        args.dtype.weights(),
     )?);
     let name = bundle.config.name.clone();
     let engine = Engine::start(
@@ -194,7 +194,12 @@ async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
         body_limit: 1 << 20,
         drain_delay: Duration::ZERO,
         shutdown_grace: Duration::from_secs(1),
-        cors_origins: Vec::new(),
+        http: Default::default(),
+        tls: None,
+        access: motionglot_server::server::Access {
+            reflection: true,
+            ..Default::default()
+        },
     };
     tokio::spawn(async move {
         if let Err(e) = serve(engine, None, options).await {

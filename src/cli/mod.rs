@@ -107,19 +107,29 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Weight precision of the GPT's dense layers.
+/// How the GPT's weights are stored (see `motionglot_core::model::gpt2::Weights`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum WeightDtype {
+    /// The reference: HF parity.
     F32,
-    /// Half the memory traffic per decode step; activations stay f32.
+    /// Dense layers in half precision.
     F16,
+    /// 8-bit ggml blocks for the dense layers and the LM head.
+    #[value(name = "q8_0")]
+    Q8_0,
+    /// 4-bit ggml k-quants (layers narrower than 256 stay f32).
+    #[value(name = "q4k")]
+    Q4K,
 }
 
 impl WeightDtype {
-    pub fn dtype(self) -> candle_core::DType {
+    pub fn weights(self) -> motionglot_core::model::gpt2::Weights {
+        use motionglot_core::model::gpt2::Weights;
         match self {
-            WeightDtype::F32 => candle_core::DType::F32,
-            WeightDtype::F16 => candle_core::DType::F16,
+            WeightDtype::F32 => Weights::F32,
+            WeightDtype::F16 => Weights::F16,
+            WeightDtype::Q8_0 => Weights::Q8_0,
+            WeightDtype::Q4K => Weights::Q4K,
         }
     }
 }

@@ -10,8 +10,10 @@ use clap::Args;
 use motionglot_core::engine::batcher::{Engine, EngineConfig};
 use motionglot_core::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
 use motionglot_core::motion::robot::VelocityLimits;
+use motionglot_server::auth::ApiKeys;
 use motionglot_server::grpc::StreamConfig;
-use motionglot_server::server::{install_metrics, serve, ServeOptions};
+use motionglot_server::listener::{HttpLimits, TlsFiles};
+use motionglot_server::server::{install_metrics, serve, Access, MetricsAccess, ServeOptions};
 
 #[derive(Args)]
 pub struct ServeArgs {
@@ -77,6 +79,56 @@ pub struct ServeArgs {
     /// gRPC-Web, comma separated; none by default (same origin only).
     #[arg(long, value_delimiter = ',', env = "MOTIONGLOT_CORS_ALLOW_ORIGINS")]
     cors_allow_origin: Vec<String>,
+    /// API keys, comma separated (at least 16 characters each). With keys, REST needs
+    /// `Authorization: Bearer <key>` and gRPC `authorization` metadata; probes stay open.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        env = "MOTIONGLOT_API_KEYS",
+        hide_env_values = true
+    )]
+    api_keys: Vec<String>,
+    /// A file of API keys, one per line (`#` comments allowed); adds to --api-keys.
+    #[arg(long, env = "MOTIONGLOT_API_KEYS_FILE")]
+    api_keys_file: Option<PathBuf>,
+    /// Most requests one API key may have in flight (more get 429); 0 = no limit.
+    #[arg(long, default_value_t = 0, env = "MOTIONGLOT_MAX_REQUESTS_PER_KEY")]
+    max_requests_per_key: usize,
+    /// Who may read /metrics: keyed (with an API key when the server has keys), open, off.
+    #[arg(long, value_enum, default_value = "keyed", env = "MOTIONGLOT_METRICS")]
+    metrics: MetricsArg,
+    /// gRPC server reflection (grpcurl discovers the API with it).
+    #[arg(long, value_enum, default_value = "on", env = "MOTIONGLOT_REFLECTION")]
+    reflection: Switch,
+    /// TLS certificate chain (PEM) for both listeners; needs --tls-key.
+    #[arg(long, env = "MOTIONGLOT_TLS_CERT", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM) for both listeners.
+    #[arg(long, env = "MOTIONGLOT_TLS_KEY", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Longest wait for a request's headers, and for the next request on an idle kept-alive
+    /// HTTP/1 connection (seconds).
+    #[arg(long, default_value_t = 30, env = "MOTIONGLOT_HEADER_TIMEOUT_S")]
+    header_timeout_s: u64,
+    /// Longest a client may take to send a request body (seconds).
+    #[arg(long, default_value_t = 30, env = "MOTIONGLOT_BODY_TIMEOUT_S")]
+    body_timeout_s: u64,
+    /// Most HTTP connections open at once.
+    #[arg(long, default_value_t = 1024, env = "MOTIONGLOT_MAX_CONNECTIONS")]
+    max_connections: usize,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum MetricsArg {
+    Keyed,
+    Open,
+    Off,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Switch {
+    On,
+    Off,
 }
 
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
@@ -84,10 +136,10 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         // candle's matmuls read this once, on first use.
         std::env::set_var("RAYON_NUM_THREADS", threads.max(1).to_string());
     }
-    let bundle = Arc::new(ModelBundle::load_with_dtype(
+    let bundle = Arc::new(ModelBundle::load_with_weights(
         &args.bundle,
         &candle_core::Device::Cpu,
-        args.dtype.dtype(),
+        args.dtype.weights(),
     )?);
     let config = EngineConfig {
         max_batch_size: args.max_batch_size.max(1),
@@ -133,7 +185,29 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
             body_limit: args.body_limit,
             drain_delay: Duration::from_millis(args.drain_delay_ms),
             shutdown_grace: Duration::from_secs(args.shutdown_grace_s),
-            cors_origins: args.cors_allow_origin,
+            http: HttpLimits {
+                header_timeout: Duration::from_secs(args.header_timeout_s.max(1)),
+                body_timeout: Duration::from_secs(args.body_timeout_s.max(1)),
+                max_connections: args.max_connections.max(1),
+            },
+            tls: args
+                .tls_cert
+                .zip(args.tls_key)
+                .map(|(cert, key)| TlsFiles { cert, key }),
+            access: Access {
+                keys: ApiKeys::load(
+                    args.api_keys_file.as_deref(),
+                    &args.api_keys,
+                    Some(args.max_requests_per_key),
+                )?,
+                metrics: match args.metrics {
+                    MetricsArg::Keyed => MetricsAccess::Keyed,
+                    MetricsArg::Open => MetricsAccess::Open,
+                    MetricsArg::Off => MetricsAccess::Off,
+                },
+                reflection: args.reflection == Switch::On,
+                cors_origins: args.cors_allow_origin,
+            },
         },
     ))
 }

@@ -25,6 +25,8 @@ pub enum ApiError {
     #[error("{0}")]
     NotFound(String),
     #[error("{0}")]
+    Unauthorized(String),
+    #[error("{0}")]
     Overloaded(String),
     #[error("{0}")]
     Unavailable(String),
@@ -43,7 +45,7 @@ pub struct ErrorBody {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct ErrorDetail {
     /// Stable machine-readable code: malformed_json, payload_too_large, unsupported_media_type,
-    /// invalid_request, not_found, overloaded, unavailable, timeout, internal.
+    /// invalid_request, not_found, unauthorized, overloaded, unavailable, timeout, internal.
     pub code: &'static str,
     pub message: String,
 }
@@ -54,6 +56,11 @@ pub struct ErrorDetail {
 pub enum ErrorResponses {
     #[response(status = 400, description = "Malformed JSON")]
     MalformedJson(ErrorBody),
+    #[response(
+        status = 401,
+        description = "An API key is required (the server runs with keys) and was missing or not valid"
+    )]
+    Unauthorized(ErrorBody),
     #[response(status = 413, description = "Request body too large")]
     PayloadTooLarge(ErrorBody),
     #[response(status = 415, description = "Not application/json")]
@@ -83,6 +90,7 @@ impl ApiError {
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
+            ApiError::Unauthorized(_) => StatusCode::UNAUTHORIZED,
             ApiError::Overloaded(_) => StatusCode::TOO_MANY_REQUESTS,
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Timeout(_) => StatusCode::GATEWAY_TIMEOUT,
@@ -97,6 +105,7 @@ impl ApiError {
             ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
             ApiError::Invalid(_) => "invalid_request",
             ApiError::NotFound(_) => "not_found",
+            ApiError::Unauthorized(_) => "unauthorized",
             ApiError::Overloaded(_) => "overloaded",
             ApiError::Unavailable(_) => "unavailable",
             ApiError::Timeout(_) => "timeout",
@@ -147,11 +156,21 @@ impl IntoResponse for ApiError {
             tracing::error!(code = self.code(), "{self}");
         }
         let mut response = (self.status(), Json(self.body())).into_response();
-        if matches!(self, ApiError::Overloaded(_)) {
-            response.headers_mut().insert(
-                axum::http::header::RETRY_AFTER,
-                axum::http::HeaderValue::from(RETRY_AFTER_SECONDS),
-            );
+        let headers = response.headers_mut();
+        match self {
+            ApiError::Overloaded(_) => {
+                headers.insert(
+                    axum::http::header::RETRY_AFTER,
+                    axum::http::HeaderValue::from(RETRY_AFTER_SECONDS),
+                );
+            }
+            ApiError::Unauthorized(_) => {
+                headers.insert(
+                    axum::http::header::WWW_AUTHENTICATE,
+                    axum::http::HeaderValue::from_static("Bearer"),
+                );
+            }
+            _ => {}
         }
         response
     }
@@ -166,6 +185,7 @@ impl From<ApiError> for tonic::Status {
             | ApiError::UnsupportedMediaType(_)
             | ApiError::Invalid(_) => tonic::Status::invalid_argument(message),
             ApiError::NotFound(_) => tonic::Status::not_found(message),
+            ApiError::Unauthorized(_) => tonic::Status::unauthenticated(message),
             ApiError::Overloaded(_) => tonic::Status::resource_exhausted(message),
             ApiError::Unavailable(_) => tonic::Status::unavailable(message),
             ApiError::Timeout(_) => tonic::Status::deadline_exceeded(message),

@@ -10,32 +10,77 @@ use axum::Router;
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
 use tower::util::option_layer;
 use tower_http::cors::{AllowOrigin, CorsLayer};
+use tower_http::timeout::RequestBodyTimeoutLayer;
 use tower_http::trace::TraceLayer;
 
+use crate::auth::{ApiKeys, Keyed};
 use crate::frontend::Frontend;
 use crate::grpc::{pb, MotionGlotService, StreamConfig, FILE_DESCRIPTOR_SET};
+use crate::listener::{serve_http, HttpLimits, TlsFiles};
 use crate::rest::{self, AppState};
 use motionglot_core::engine::batcher::Engine;
 
-pub fn router(state: Arc<AppState>, cors: Option<CorsLayer>) -> Router {
+/// Who may read `/metrics`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MetricsAccess {
+    /// With API keys when the server has keys, else open.
+    #[default]
+    Keyed,
+    Open,
+    Off,
+}
+
+/// Who may call the service and what it exposes besides the API.
+#[derive(Debug, Clone, Default)]
+pub struct Access {
+    /// None: no keys, the API is open.
+    pub keys: Option<Arc<ApiKeys>>,
+    pub metrics: MetricsAccess,
+    /// gRPC server reflection.
+    pub reflection: bool,
+    /// Origins whose browser apps may call the API (REST and gRPC-Web).
+    pub cors_origins: Vec<String>,
+}
+
+pub fn router(
+    state: Arc<AppState>,
+    access: &Access,
+    limits: &HttpLimits,
+) -> anyhow::Result<Router> {
     let body_limit = state.body_limit;
-    let router = Router::new()
+    let mut api = Router::new()
         .route("/v1/robot/motion", post(rest::robot_motion))
         .route("/v1/robot/goal", post(rest::robot_goal))
         .route("/v1/robot/caption", post(rest::robot_caption))
         .route("/v1/human/motion", post(rest::human_motion))
         .route("/v1/human/answer", post(rest::human_answer))
         .route("/v1/human/caption", post(rest::human_caption))
-        .route("/v1/models", get(rest::models))
+        .route("/v1/models", get(rest::models));
+    let mut open = Router::new()
         .route("/health/live", get(rest::live))
         .route("/health/ready", get(rest::ready))
-        .route("/metrics", get(rest::metrics))
         .route("/openapi.json", get(rest::openapi))
-        .merge(crate::web::routes())
+        .merge(crate::web::routes());
+    match access.metrics {
+        MetricsAccess::Keyed => api = api.route("/metrics", get(rest::metrics)),
+        MetricsAccess::Open => open = open.route("/metrics", get(rest::metrics)),
+        MetricsAccess::Off => {}
+    }
+    if let Some(keys) = &access.keys {
+        api = api.route_layer(axum::middleware::from_fn_with_state(
+            keys.clone(),
+            crate::auth::require_key,
+        ));
+    }
+    let router = api
+        .merge(open)
         .fallback(rest::not_found)
         .layer(DefaultBodyLimit::max(body_limit))
+        .layer(RequestBodyTimeoutLayer::new(limits.body_timeout))
         .layer(TraceLayer::new_for_http());
-    router.layer(option_layer(cors)).with_state(state)
+    Ok(router
+        .layer(option_layer(cors(&access.cors_origins)?))
+        .with_state(state))
 }
 
 /// Cross-origin access for browser apps on the given origins (none: same origin only). The
@@ -130,8 +175,10 @@ pub struct ServeOptions {
     /// before it stops accepting connections, so that load balancers notice first.
     pub drain_delay: Duration,
     pub shutdown_grace: Duration,
-    /// Origins whose browser apps may call the API (REST and gRPC-Web).
-    pub cors_origins: Vec<String>,
+    pub access: Access,
+    pub http: HttpLimits,
+    /// TLS for both listeners (None: plain TCP).
+    pub tls: Option<TlsFiles>,
 }
 
 /// Serves until SIGTERM or Ctrl-C, then drains: readiness fails at once, new requests get 503;
@@ -146,10 +193,17 @@ pub async fn serve(
     let local = listener.local_addr()?;
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let grpc = match options.grpc_addr {
-        Some(addr) => {
-            let cors = cors(&options.cors_origins)?;
-            Some(start_grpc(&engine, addr, options.stream.clone(), cors, stop_rx.clone()).await?)
-        }
+        Some(addr) => Some(
+            start_grpc(
+                &engine,
+                addr,
+                options.stream.clone(),
+                &options.access,
+                options.tls.as_ref(),
+                stop_rx.clone(),
+            )
+            .await?,
+        ),
         None => None,
     };
     // One line on stdout so that scripts and tests can find ephemeral ports.
@@ -164,14 +218,15 @@ pub async fn serve(
         metrics,
         body_limit: options.body_limit,
     });
-    let app = router(state, cors(&options.cors_origins)?);
-    let server = axum::serve(listener, app).with_graceful_shutdown({
-        let mut stop = stop_rx.clone();
-        async move {
-            let _ = stop.wait_for(|s| *s).await;
-        }
-    });
-    let server = tokio::spawn(async move { server.await });
+    let app = router(state, &options.access, &options.http)?;
+    let tls = options.tls.as_ref().map(TlsFiles::acceptor).transpose()?;
+    let server = tokio::spawn(serve_http(
+        listener,
+        app,
+        tls,
+        options.http,
+        stop_rx.clone(),
+    ));
     shutdown_signal().await;
     tracing::info!("shutting down: draining");
     engine.drain();
@@ -199,30 +254,49 @@ async fn start_grpc(
     engine: &Engine,
     addr: SocketAddr,
     stream: StreamConfig,
-    cors: Option<CorsLayer>,
+    access: &Access,
+    tls: Option<&TlsFiles>,
     stop: tokio::sync::watch::Receiver<bool>,
 ) -> anyhow::Result<(SocketAddr, GrpcTask)> {
     let listener = tokio::net::TcpListener::bind(addr).await?;
     let local = listener.local_addr()?;
     let (reporter, health) = tonic_health::server::health_reporter();
     tokio::spawn(follow_readiness(engine.clone(), reporter));
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
+    let reflection = access
+        .reflection
+        .then(|| {
+            tonic_reflection::server::Builder::configure()
+                .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+                .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+                .build_v1()
+        })
+        .transpose()?;
     let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
     let api = pb::motion_glot_service_server::MotionGlotServiceServer::new(MotionGlotService::new(
         Frontend::new(engine.clone()),
         stream,
     ));
+    let (open_api, keyed_api) = match &access.keys {
+        Some(keys) => (None, Some(Keyed::new(api, keys.clone()))),
+        None => (Some(api), None),
+    };
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = tls {
+        let (cert, key) = tls.read()?;
+        builder = builder.tls_config(
+            tonic::transport::ServerTlsConfig::new()
+                .identity(tonic::transport::Identity::from_pem(cert, key)),
+        )?;
+    }
     let task = tokio::spawn(
-        tonic::transport::Server::builder()
+        builder
             .accept_http1(true)
-            .layer(option_layer(cors))
+            .layer(option_layer(cors(&access.cors_origins)?))
             .layer(tonic_web::GrpcWebLayer::new())
             .add_service(health)
-            .add_service(reflection)
-            .add_service(api)
+            .add_optional_service(reflection)
+            .add_optional_service(open_api)
+            .add_optional_service(keyed_api)
             .serve_with_incoming_shutdown(incoming, async move {
                 let mut stop = stop;
                 let _ = stop.wait_for(|s| *s).await;

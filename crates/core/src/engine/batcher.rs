@@ -230,6 +230,7 @@ pub struct Engine {
 impl Engine {
     /// Starts the model thread.
     pub fn start(bundle: Arc<ModelBundle>, config: EngineConfig) -> Self {
+        super::fault::from_environment();
         let (queue, receiver) = channel();
         let state = Arc::new(EngineState::default());
         let worker = Worker::new(bundle.clone(), config.clone(), state.clone(), receiver);

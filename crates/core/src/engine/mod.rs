@@ -3,6 +3,7 @@
 //! runs continuous batching).
 
 pub mod batcher;
+pub mod fault;
 pub mod generate;
 pub mod output;
 pub mod request;

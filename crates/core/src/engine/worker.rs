@@ -19,6 +19,7 @@ use std::time::{Duration, Instant};
 use super::batcher::{
     ms, record_outcome, Delivery, EngineConfig, EngineError, EngineState, RequestStats, Sink,
 };
+use super::fault::{self, Phase};
 use super::generate::GenerateError;
 use super::output::{decode_finished, FinishOptions};
 use super::request::CheckedRequest;
@@ -71,6 +72,10 @@ struct Running {
 }
 
 impl Running {
+    fn seed(&self) -> u64 {
+        self.queued.checked.params.seed
+    }
+
     fn is_done(&self) -> bool {
         self.sequences.iter().all(Sequence::is_finished)
     }
@@ -151,6 +156,7 @@ impl Worker {
         running: &mut Vec<Running>,
     ) {
         self.admit(waiting, running);
+        fault::trip(Phase::Loop, running.iter().map(Running::seed));
         self.publish_gauges(waiting, running);
         if running.is_empty() {
             return;
@@ -218,7 +224,10 @@ impl Worker {
             let queue_time = now.duration_since(q.submitted);
             metrics::histogram!("motionglot_queue_duration_seconds")
                 .record(queue_time.as_secs_f64());
-            match guarded("preparing the prompt", || q.checked.sequences(&self.bundle)) {
+            match guarded("preparing the prompt", || {
+                fault::trip(Phase::Admit, [q.checked.params.seed]);
+                q.checked.sequences(&self.bundle)
+            }) {
                 Ok((sequences, input_codes)) => {
                     q.sink.admitted(queue_time);
                     running.push(self.start(q, sequences, input_codes, now));
@@ -300,12 +309,20 @@ impl Worker {
             .map(|r| r.sequences.iter().map(Sequence::checkpoint).collect())
             .collect();
         let result = {
+            let seeds: Vec<u64> = running
+                .iter()
+                .filter(|r| !r.failed)
+                .map(Running::seed)
+                .collect();
             let mut batch: Vec<&mut Sequence> = running
                 .iter_mut()
                 .filter(|r| !r.failed)
                 .flat_map(|r| r.sequences.iter_mut())
                 .collect();
-            catch_unwind(AssertUnwindSafe(|| stepper.step(&mut batch)))
+            catch_unwind(AssertUnwindSafe(|| {
+                fault::trip(Phase::Step, seeds);
+                stepper.step(&mut batch)
+            }))
         };
         metrics::histogram!("motionglot_batch_step_duration_seconds")
             .record(started.elapsed().as_secs_f64());
@@ -320,8 +337,12 @@ impl Worker {
             }
         }
         for r in running.iter_mut().filter(|r| !r.failed) {
+            let seed = r.seed();
             let mut batch: Vec<&mut Sequence> = r.sequences.iter_mut().collect();
-            match catch_unwind(AssertUnwindSafe(|| stepper.step(&mut batch))) {
+            match catch_unwind(AssertUnwindSafe(|| {
+                fault::trip(Phase::Step, [seed]);
+                stepper.step(&mut batch)
+            })) {
                 Ok(Ok(advanced)) => self.report_step(vec![r], &advanced),
                 Ok(Err(e)) => r.fail(EngineError::Internal(format!("model: {e}"))),
                 Err(_) => r.fail(EngineError::Internal(
@@ -358,6 +379,7 @@ impl Worker {
             }
             if r.queued.delivery.stream {
                 let streamed = catch_unwind(AssertUnwindSafe(|| {
+                    fault::trip(Phase::Stream, [r.seed()]);
                     for &(sample, id) in &mine {
                         self.stream_token(r, sample, id);
                     }
@@ -448,6 +470,7 @@ impl Worker {
     fn deliver(&self, finished: Vec<Running>) {
         let sequences: Vec<&Sequence> = finished.iter().flat_map(|r| &r.sequences).collect();
         let shared = catch_unwind(AssertUnwindSafe(|| {
+            fault::trip(Phase::Finish, finished.iter().map(Running::seed));
             decode_finished(&self.bundle, &sequences)
         }));
         let mut shared = shared.ok().map(Vec::into_iter);
@@ -457,7 +480,10 @@ impl Worker {
                 Some(all) => Ok(all.by_ref().take(r.sequences.len()).collect()),
                 None => {
                     let own: Vec<&Sequence> = r.sequences.iter().collect();
-                    catch_unwind(AssertUnwindSafe(|| decode_finished(&self.bundle, &own)))
+                    catch_unwind(AssertUnwindSafe(|| {
+                        fault::trip(Phase::Finish, [r.seed()]);
+                        decode_finished(&self.bundle, &own)
+                    }))
                 }
             };
             let stats = stats(&r, now);

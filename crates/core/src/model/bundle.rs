@@ -19,7 +19,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
-use super::gpt2::{self, Gpt2};
+use super::gpt2::{self, Gpt2, Weights};
 use super::template::{TaskPrefixes, Template};
 use super::tokenizer::{check_layout, TextCodec};
 use super::vocabulary::VocabLayout;
@@ -249,15 +249,15 @@ pub struct ModelBundle {
 
 impl ModelBundle {
     pub fn load(dir: &Path, device: &Device) -> Result<Self, BundleError> {
-        Self::load_with_dtype(dir, device, DType::F32)
+        Self::load_with_weights(dir, device, Weights::F32)
     }
 
-    /// Loads with the GPT's dense-layer weights in `dense_dtype` (F16 halves the memory read per
-    /// decode step and is faster on CPUs with F16C; embeddings, norms and activations stay F32).
-    pub fn load_with_dtype(
+    /// Loads with the GPT's weights stored as `weights` (quantized formats read several times
+    /// fewer bytes per decode step; embeddings, norms and activations stay f32).
+    pub fn load_with_weights(
         dir: &Path,
         device: &Device,
-        dense_dtype: DType,
+        weights: Weights,
     ) -> Result<Self, BundleError> {
         if !dir.is_dir() {
             return Err(BundleError::Missing(dir.to_path_buf()));
@@ -268,7 +268,7 @@ impl ModelBundle {
             TextCodec::from_file(&tokenizer_path).map_err(|e| invalid(&tokenizer_path, e))?;
         check_layout(text.tokenizer(), &config.vocabulary)
             .map_err(|e| invalid(&tokenizer_path, e))?;
-        let gpt = load_gpt(&dir.join(GPT_FILE), &config.gpt, device, dense_dtype)?;
+        let gpt = load_gpt(&dir.join(GPT_FILE), &config.gpt, device, weights)?;
         let human =
             load_motion_tokenizer(&dir.join(HUMAN_VQVAE_FILE), &config.human_vqvae, device)?;
         let robot =
@@ -342,12 +342,12 @@ fn load_gpt(
     path: &Path,
     config: &gpt2::Config,
     device: &Device,
-    dense_dtype: DType,
+    weights: Weights,
 ) -> Result<Gpt2, BundleError> {
     let tensors = read_finite_tensors(path, device)?;
     // The dense layers take the builder's dtype; everything else is converted to F32 at load.
-    let vb = VarBuilder::from_tensors(tensors, dense_dtype, device);
-    Gpt2::load(vb, config).map_err(|e| invalid(path, e))
+    let vb = VarBuilder::from_tensors(tensors, weights.load_dtype(), device);
+    Gpt2::load_as(vb, config, weights).map_err(|e| invalid(path, e))
 }
 
 fn load_motion_tokenizer(

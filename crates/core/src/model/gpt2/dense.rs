@@ -84,7 +84,7 @@ impl Gpt2 {
         let logits = if cfg.tie_word_embeddings {
             hidden.matmul(&self.wte.t()?)?
         } else {
-            hidden.matmul(&self.lm_head_t)?
+            hidden.matmul(&self.lm_head.t()?)?
         };
         Ok(logits.reshape((b, t, cfg.vocab_size))?)
     }

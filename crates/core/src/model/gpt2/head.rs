@@ -1,24 +1,59 @@
 //! The LM head restricted to a subset of the vocabulary, for constrained decoding.
 
-use candle_core::Tensor;
+use candle_core::quantized::{GgmlDType, QMatMul};
+use candle_core::{Module, Tensor};
 
+use super::layers::quantize_rows;
 use super::GptError;
+
+/// An output projection to vocabulary logits: the whole head or some of its rows.
+#[derive(Debug, Clone)]
+pub(super) enum Projection {
+    /// `[n_embd, rows]`, transposed once so that `hidden @ w` needs no transpose.
+    Float(Tensor),
+    /// `[rows, n_embd]` in ggml blocks.
+    Quantized(QMatMul),
+}
+
+impl Projection {
+    /// The head over `rows` `[vocab rows, n_embd]`, quantized when a format is given and the
+    /// width allows it.
+    pub(super) fn new(rows: &Tensor, format: Option<GgmlDType>) -> candle_core::Result<Self> {
+        if let Some(format) = format {
+            if let Some(q) = quantize_rows(rows, format)? {
+                return Ok(Projection::Quantized(q));
+            }
+        }
+        Ok(Projection::Float(rows.t()?.contiguous()?))
+    }
+
+    pub(super) fn logits(&self, hidden: &Tensor) -> candle_core::Result<Tensor> {
+        match self {
+            Projection::Float(w) => hidden.matmul(w),
+            Projection::Quantized(q) => q.forward(hidden),
+        }
+    }
+}
 
 /// The LM head restricted to some vocabulary rows: logits for `ids` only, in that order.
 #[derive(Debug, Clone)]
 pub struct HeadRows {
     ids: Vec<u32>,
-    weight_t: Tensor,
+    projection: Projection,
 }
 
 impl HeadRows {
-    /// The columns `ids` of the transposed head `[n_embd, vocab]` (ids already checked).
-    pub(super) fn select(lm_head_t: &Tensor, ids: &[u32]) -> candle_core::Result<Self> {
-        let index = Tensor::new(ids, lm_head_t.device())?;
-        let weight_t = lm_head_t.index_select(&index, 1)?.contiguous()?;
+    /// The rows `ids` of the head `[vocab, n_embd]` (ids already checked).
+    pub(super) fn select(
+        lm_head: &Tensor,
+        ids: &[u32],
+        format: Option<GgmlDType>,
+    ) -> candle_core::Result<Self> {
+        let index = Tensor::new(ids, lm_head.device())?;
+        let rows = lm_head.index_select(&index, 0)?;
         Ok(Self {
             ids: ids.to_vec(),
-            weight_t,
+            projection: Projection::new(&rows, format)?,
         })
     }
 
@@ -28,7 +63,7 @@ impl HeadRows {
 
     /// Logits `[rows, ids.len()]` for hidden states `[rows, n_embd]`.
     pub fn logits(&self, hidden: &Tensor) -> Result<Tensor, GptError> {
-        Ok(hidden.matmul(&self.weight_t)?)
+        Ok(self.projection.logits(hidden)?)
     }
 }
 

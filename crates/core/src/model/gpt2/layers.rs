@@ -1,32 +1,73 @@
 //! The dense layers of a GPT-2 block, loaded under HF's weight names.
 
+use candle_core::quantized::{GgmlDType, QMatMul, QTensor};
 use candle_core::{DType, Module, Tensor};
 use candle_nn::{LayerNorm, VarBuilder};
 
 use super::Config;
 
-/// A dense layer stored the way HF's `Conv1D` stores it, `[in, out]`, so `x @ w` needs no
-/// transpose; weights may be f16 (faster on CPU for large batches) while activations stay f32.
+/// A dense layer. Float weights are stored the way HF's `Conv1D` stores them, `[in, out]`, so
+/// `x @ w` needs no transpose (f16 halves the bytes but candle's f16 matmul is slow at large
+/// batches); quantized weights are stored `[out, in]` in ggml blocks, which candle multiplies
+/// with int8 dot products. Activations stay f32 either way.
 #[derive(Debug, Clone)]
 pub(super) struct Conv1D {
-    weight: Tensor,
+    weight: DenseWeight,
     bias: Tensor,
+}
+
+#[derive(Debug, Clone)]
+enum DenseWeight {
+    Float(Tensor),
+    Quantized(QMatMul),
 }
 
 impl Conv1D {
     fn load(vb: VarBuilder, d_in: usize, d_out: usize) -> candle_core::Result<Self> {
-        let weight = vb.get((d_in, d_out), "weight")?;
+        let weight = DenseWeight::Float(vb.get((d_in, d_out), "weight")?);
         let bias = vb.get(d_out, "bias")?.to_dtype(DType::F32)?;
         Ok(Self { weight, bias })
     }
+
+    /// The same layer with ggml-quantized weights; a layer whose input width is not a whole
+    /// number of the format's blocks stays as it is.
+    pub(super) fn quantized(&self, format: GgmlDType) -> candle_core::Result<Self> {
+        let DenseWeight::Float(weight) = &self.weight else {
+            return Ok(self.clone());
+        };
+        let weight = match quantize_rows(&weight.t()?, format)? {
+            Some(q) => DenseWeight::Quantized(q),
+            None => self.weight.clone(),
+        };
+        Ok(Self {
+            weight,
+            bias: self.bias.clone(),
+        })
+    }
+}
+
+/// `rows` `[out, in]` as a quantized matmul, or None when `in` is not a multiple of the
+/// format's block size.
+pub(super) fn quantize_rows(
+    rows: &Tensor,
+    format: GgmlDType,
+) -> candle_core::Result<Option<QMatMul>> {
+    if !rows.dim(1)?.is_multiple_of(format.block_size()) {
+        return Ok(None);
+    }
+    let rows = rows.to_dtype(DType::F32)?.contiguous()?;
+    Ok(Some(QMatMul::from_qtensor(QTensor::quantize(
+        &rows, format,
+    )?)?))
 }
 
 impl Module for Conv1D {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let x = x.to_dtype(self.weight.dtype())?;
-        x.matmul(&self.weight)?
-            .to_dtype(DType::F32)?
-            .broadcast_add(&self.bias)
+        let y = match &self.weight {
+            DenseWeight::Float(w) => x.to_dtype(w.dtype())?.matmul(w)?.to_dtype(DType::F32)?,
+            DenseWeight::Quantized(q) => q.forward(x)?,
+        };
+        y.broadcast_add(&self.bias)
     }
 }
 
@@ -47,6 +88,17 @@ pub(super) struct Block {
 }
 
 impl Block {
+    pub(super) fn quantized(&self, format: GgmlDType) -> candle_core::Result<Self> {
+        Ok(Self {
+            ln_1: self.ln_1.clone(),
+            c_attn: self.c_attn.quantized(format)?,
+            attn_proj: self.attn_proj.quantized(format)?,
+            ln_2: self.ln_2.clone(),
+            c_fc: self.c_fc.quantized(format)?,
+            mlp_proj: self.mlp_proj.quantized(format)?,
+        })
+    }
+
     pub(super) fn load(vb: VarBuilder, cfg: &Config) -> candle_core::Result<Self> {
         let c = cfg.n_embd;
         let eps = cfg.layer_norm_epsilon;

@@ -26,6 +26,41 @@ use layers::{layer_norm, Block};
 pub use attention::{KvCache, SequenceStep};
 pub use head::HeadRows;
 
+use candle_core::quantized::GgmlDType;
+use head::Projection;
+
+/// How the weights of the dense layers and the LM head are stored. F32 is the reference (HF
+/// parity); the quantized formats read 4-8x fewer bytes per decode step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Weights {
+    #[default]
+    F32,
+    /// Dense layers in f16 (the head stays f32).
+    F16,
+    /// ggml q8_0 (8-bit blocks of 32) for the dense layers and the head.
+    Q8_0,
+    /// ggml q4_K (4-bit super-blocks of 256); layers narrower than 256 stay f32.
+    Q4K,
+}
+
+impl Weights {
+    /// The dtype the dense weights are loaded in.
+    pub fn load_dtype(self) -> DType {
+        match self {
+            Weights::F16 => DType::F16,
+            _ => DType::F32,
+        }
+    }
+
+    fn quantization(self) -> Option<GgmlDType> {
+        match self {
+            Weights::Q8_0 => Some(GgmlDType::Q8_0),
+            Weights::Q4K => Some(GgmlDType::Q4K),
+            Weights::F32 | Weights::F16 => None,
+        }
+    }
+}
+
 /// The fields of an HF GPT-2 `config.json` that the forward pass depends on.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Config {
@@ -155,8 +190,10 @@ pub struct Gpt2 {
     wpe: Tensor,
     blocks: Vec<Block>,
     ln_f: LayerNorm,
-    /// `[n_embd, vocab]`: the (tied or separate) output embedding, transposed once at load.
-    lm_head_t: Tensor,
+    /// `[vocab, n_embd]`: the (tied or separate) output embedding, kept to build row heads.
+    lm_head: Tensor,
+    head: Projection,
+    quantization: Option<GgmlDType>,
     config: Config,
     device: Device,
 }
@@ -188,15 +225,41 @@ impl Gpt2 {
         } else {
             wte.clone()
         };
-        let lm_head_t = lm_head.t()?.contiguous()?;
         Ok(Self {
             wte,
             wpe,
             blocks,
             ln_f,
-            lm_head_t,
+            head: Projection::new(&lm_head, None)?,
+            lm_head,
+            quantization: None,
             config: cfg.clone(),
             device,
+        })
+    }
+
+    /// Loads the weights in the given storage (see [`Weights`]); `vb` must hand out the dense
+    /// weights in `weights.load_dtype()`.
+    pub fn load_as(vb: VarBuilder, cfg: &Config, weights: Weights) -> Result<Self, GptError> {
+        let model = Self::load(vb, cfg)?;
+        match weights.quantization() {
+            Some(format) => model.quantized(format),
+            None => Ok(model),
+        }
+    }
+
+    /// The same model with its dense layers and LM head quantized to a ggml format (inference
+    /// only: the training forward needs float weights).
+    pub fn quantized(&self, format: GgmlDType) -> Result<Self, GptError> {
+        Ok(Self {
+            blocks: self
+                .blocks
+                .iter()
+                .map(|b| b.quantized(format))
+                .collect::<candle_core::Result<_>>()?,
+            head: Projection::new(&self.lm_head, Some(format))?,
+            quantization: Some(format),
+            ..self.clone()
         })
     }
 
@@ -245,13 +308,13 @@ impl Gpt2 {
 
     /// Full-vocabulary logits `[rows, vocab]` for hidden states `[rows, n_embd]`.
     pub fn logits(&self, hidden: &Tensor) -> Result<Tensor, GptError> {
-        Ok(hidden.matmul(&self.lm_head_t)?)
+        Ok(self.head.logits(hidden)?)
     }
 
     /// Prepares a head over a subset of the vocabulary; build it once per legal-token set.
     pub fn head_rows(&self, ids: &[u32]) -> Result<HeadRows, GptError> {
         self.check_tokens(ids)?;
-        Ok(HeadRows::select(&self.lm_head_t, ids)?)
+        Ok(HeadRows::select(&self.lm_head, ids, self.quantization)?)
     }
 
     fn check_tokens(&self, ids: &[u32]) -> Result<(), GptError> {
@@ -311,6 +374,62 @@ impl Gpt2 {
     }
 }
 
+/// How closely a model's logits follow a reference's on the same prompts: every position of
+/// every prompt, full vocabulary.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LogitAgreement {
+    /// Positions whose most likely token is the same.
+    pub top1: f64,
+    /// Largest |logit - reference logit|.
+    pub max_error: f32,
+    /// Largest |reference logit|, for scale.
+    pub max_logit: f32,
+    /// Positions where the two top tokens differ by more than twice `max_error` in the
+    /// reference's logits, i.e. disagreements that are not near-ties.
+    pub clear_disagreements: usize,
+    pub positions: usize,
+}
+
+/// Compares `model` against `reference` on `prompts` (see [`LogitAgreement`]).
+pub fn logit_agreement(
+    reference: &Gpt2,
+    model: &Gpt2,
+    prompts: &[Vec<u32>],
+) -> Result<LogitAgreement, GptError> {
+    let logits = |m: &Gpt2| -> Result<Tensor, GptError> {
+        let mut caches: Vec<KvCache> = prompts.iter().map(|_| m.new_cache()).collect();
+        let mut batch: Vec<SequenceStep> = caches
+            .iter_mut()
+            .zip(prompts)
+            .map(|(cache, tokens)| SequenceStep { cache, tokens })
+            .collect();
+        let hidden = m.forward(&mut batch, Outputs::AllPositions)?;
+        m.logits(&hidden)
+    };
+    let (expected, actual) = (logits(reference)?, logits(model)?);
+    let top = |t: &Tensor| t.argmax(candle_core::D::Minus1)?.to_vec1::<u32>();
+    let (a, b) = (top(&expected)?, top(&actual)?);
+    let same = a.iter().zip(&b).filter(|(x, y)| x == y).count();
+    let max = |t: &Tensor| -> Result<f32, GptError> {
+        Ok(t.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()?)
+    };
+    let max_error = max(&(&actual - &expected)?)?;
+    let reference = expected.to_vec2::<f32>()?;
+    let clear_disagreements = a
+        .iter()
+        .zip(&b)
+        .zip(&reference)
+        .filter(|((x, y), row)| row[**x as usize] - row[**y as usize] > 2.0 * max_error)
+        .count();
+    Ok(LogitAgreement {
+        top1: same as f64 / a.len() as f64,
+        max_error,
+        max_logit: max(&expected)?,
+        clear_disagreements,
+        positions: a.len(),
+    })
+}
+
 /// Loads an HF GPT-2 directory (`config.json` + `model.safetensors`).
 pub fn load_hf_dir(dir: &std::path::Path, device: &Device) -> anyhow::Result<Gpt2> {
     use anyhow::Context;
@@ -337,6 +456,29 @@ mod tests {
 
     use super::testing::{ids, max_abs_diff, tiny};
     use super::*;
+
+    #[test]
+    fn quantized_weights_keep_the_logits_of_f32() {
+        let Some((model, io)) = tiny() else { return };
+        let prompts = vec![ids(&io, "seq0_ids"), ids(&io, "seq1_ids")];
+        let q8 = model.quantized(GgmlDType::Q8_0).unwrap();
+        let a = logit_agreement(&model, &q8, &prompts).unwrap();
+        // A random tiny model's logits are nearly flat, so its top tokens are often near-ties:
+        // the bound is on the error, and on top-1 flips that the error cannot explain.
+        assert!(a.max_error <= 0.05 * a.max_logit, "{a:?}");
+        assert_eq!(a.clear_disagreements, 0, "{a:?}");
+        assert!(a.top1 >= 0.8, "{a:?}");
+    }
+
+    #[test]
+    fn a_quantized_batch_gives_each_sequence_its_alone_tokens() {
+        let Some((model, io)) = tiny() else { return };
+        let q8 = model.quantized(GgmlDType::Q8_0).unwrap();
+        let (a, b) = (ids(&io, "seq0_ids"), ids(&io, "seq1_ids"));
+        let together = greedy(&q8, &[a.clone(), b.clone()], 12);
+        assert_eq!(together[0], greedy(&q8, &[a], 12)[0]);
+        assert_eq!(together[1], greedy(&q8, &[b], 12)[0]);
+    }
 
     fn greedy(model: &Gpt2, prompts: &[Vec<u32>], steps: usize) -> Vec<Vec<u32>> {
         let mut caches: Vec<KvCache> = prompts.iter().map(|_| model.new_cache()).collect();
