@@ -29,6 +29,7 @@ use std::fmt::Write as _;
 use thiserror::Error;
 
 use super::human::{Pose, JOINT_COUNT, JOINT_NAMES, KINEMATIC_CHAINS, RAW_OFFSETS};
+use super::vec3::{self, add, cross, distance_squared, dot, norm, scale, sub, unit};
 
 /// Rotation axes of the pelvis channels, outermost first.
 pub const ROOT_ROTATION_ORDER: [Axis; 3] = [Axis::Y, Axis::Z, Axis::X];
@@ -47,7 +48,8 @@ const GIMBAL_EPS: f64 = 1e-7;
 /// Error messages quote at most this many characters of an offending token.
 const QUOTE_CHARS: usize = 32;
 
-type Vec3 = [f64; 3];
+/// The rig fit and the rotation maths run in f64.
+type Vec3 = vec3::Vec3<f64>;
 /// Row-major rotation matrix acting on column vectors.
 type Mat3 = [[f64; 3]; 3];
 
@@ -826,44 +828,6 @@ impl<'a> Tokens<'a> {
             self.number(COORDINATE)?,
         ])
     }
-}
-
-fn add(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn sub(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn scale(v: Vec3, s: f64) -> Vec3 {
-    v.map(|x| x * s)
-}
-
-fn dot(a: Vec3, b: Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: Vec3, b: Vec3) -> Vec3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn norm(v: Vec3) -> f64 {
-    dot(v, v).sqrt()
-}
-
-fn unit(v: Vec3) -> Option<Vec3> {
-    let n = norm(v);
-    (n > 0.0 && n.is_finite()).then(|| scale(v, 1.0 / n))
-}
-
-fn distance_squared(a: Vec3, b: Vec3) -> f64 {
-    let d = sub(a, b);
-    dot(d, d)
 }
 
 fn mul(a: Mat3, b: Mat3) -> Mat3 {

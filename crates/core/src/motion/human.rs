@@ -14,12 +14,14 @@ use std::ops::{Mul, Range};
 
 use thiserror::Error;
 
+use super::vec3::{add, cross, dot, norm, scale, sub, unit, Vec3};
+
 pub const JOINT_COUNT: usize = 22;
 pub const FEATURE_DIM: usize = 263;
 pub const FPS: f32 = 20.0;
 
 /// A joint position (x, y, z) in metres.
-pub type Joint = [f32; 3];
+pub type Joint = Vec3<f32>;
 /// The 22 joint positions of one frame, in SMPL order.
 pub type Pose = [Joint; JOINT_COUNT];
 
@@ -621,39 +623,6 @@ impl Skeleton {
         }
         pose
     }
-}
-
-fn add(a: Joint, b: Joint) -> Joint {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn sub(a: Joint, b: Joint) -> Joint {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn scale(v: Joint, s: f32) -> Joint {
-    [v[0] * s, v[1] * s, v[2] * s]
-}
-
-fn dot(a: Joint, b: Joint) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: Joint, b: Joint) -> Joint {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn norm(v: Joint) -> f32 {
-    dot(v, v).sqrt()
-}
-
-fn unit(v: Joint) -> Option<Joint> {
-    let n = norm(v);
-    (n > 0.0 && n.is_finite()).then(|| scale(v, 1.0 / n))
 }
 
 #[cfg(test)]

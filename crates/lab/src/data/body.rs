@@ -5,6 +5,7 @@
 //! Body-frame vectors are x left, y up, z forward, like the skeleton's rest pose.
 
 use motionglot_core::motion::human::{Joint, Pose, Quat, Skeleton, JOINT_COUNT};
+use motionglot_core::motion::vec3::{add, cross, dot, lerp, norm, scale, sub, unit_if_longer};
 
 pub(crate) const LEFT: usize = 0;
 pub(crate) const RIGHT: usize = 1;
@@ -255,17 +256,17 @@ fn two_bone(parent: Quat, root: Joint, target: Joint, lengths: [f32; 2], bend: J
     let [upper, lower] = lengths;
     let offset = sub(target, root);
     let distance = norm(offset);
-    let along = unit(offset).unwrap_or(DOWN);
+    let along = limb_direction(offset).unwrap_or(DOWN);
     let reach = distance.clamp((upper - lower).abs() + 1e-4, upper + lower);
     let cos =
         ((upper * upper + reach * reach - lower * lower) / (2.0 * upper * reach)).clamp(-1.0, 1.0);
     let sin = (1.0 - cos * cos).max(0.0).sqrt();
-    let across = unit(sub(bend, scale(along, dot(bend, along))))
-        .or_else(|| unit(cross(along, [1.0, 0.0, 0.0])))
+    let across = limb_direction(sub(bend, scale(along, dot(bend, along))))
+        .or_else(|| limb_direction(cross(along, [1.0, 0.0, 0.0])))
         .unwrap_or(FORWARD);
     let upper_dir = add(scale(along, cos), scale(across, sin));
     let middle = scale(upper_dir, upper);
-    let lower_dir = unit(sub(scale(along, reach), middle)).unwrap_or(along);
+    let lower_dir = limb_direction(sub(scale(along, reach), middle)).unwrap_or(along);
     let upper_global = Quat::between(DOWN, upper_dir);
     let lower_global = Quat::between(DOWN, lower_dir);
     Limb {
@@ -275,41 +276,10 @@ fn two_bone(parent: Quat, root: Joint, target: Joint, lengths: [f32; 2], bend: J
     }
 }
 
-pub(crate) fn add(a: Joint, b: Joint) -> Joint {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-pub(crate) fn sub(a: Joint, b: Joint) -> Joint {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-pub(crate) fn scale(v: Joint, s: f32) -> Joint {
-    [v[0] * s, v[1] * s, v[2] * s]
-}
-
-pub(crate) fn lerp(a: Joint, b: Joint, t: f32) -> Joint {
-    add(a, scale(sub(b, a), t))
-}
-
-fn dot(a: Joint, b: Joint) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: Joint, b: Joint) -> Joint {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-pub(crate) fn norm(v: Joint) -> f32 {
-    dot(v, v).sqrt()
-}
-
-fn unit(v: Joint) -> Option<Joint> {
-    let n = norm(v);
-    (n > 1e-6 && n.is_finite()).then(|| scale(v, 1.0 / n))
+/// The direction of a limb vector, or `None` below a micrometre, where it is rounding noise
+/// and the solver falls back to a default direction instead.
+fn limb_direction(v: Joint) -> Option<Joint> {
+    unit_if_longer(v, 1e-6)
 }
 
 #[cfg(test)]

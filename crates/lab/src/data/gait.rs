@@ -272,6 +272,7 @@ pub(crate) fn turn_path(start: Root, angle: f32, seconds: f32) -> Vec<Root> {
 mod tests {
     use super::*;
     use crate::data::body::pose;
+    use motionglot_core::motion::vec3::{norm, sub};
 
     const WALK: GaitStyle = GaitStyle {
         cadence: 1.1,
@@ -293,10 +294,7 @@ mod tests {
         let mut planted_frames = 0;
         for (pair, frame_pair) in poses.windows(2).zip(frames.windows(2)) {
             for ankle in [7, 8] {
-                let moved = super::super::body::norm(super::super::body::sub(
-                    pair[1][ankle],
-                    pair[0][ankle],
-                ));
+                let moved = norm(sub(pair[1][ankle], pair[0][ankle]));
                 if pair[0][ankle][1].abs() < 1e-5 && pair[1][ankle][1].abs() < 1e-5 {
                     planted_frames += 1;
                     assert!(moved < 1e-4, "planted ankle moved {moved}");
@@ -309,7 +307,7 @@ mod tests {
         let end = path.last().unwrap();
         let expected = pose(&skeleton, &BodyFrame::standing(&skeleton, *end));
         for (a, b) in last.iter().zip(expected) {
-            assert!(super::super::body::norm(super::super::body::sub(*a, b)) < 1e-3);
+            assert!(norm(sub(*a, b)) < 1e-3);
         }
         assert!(end.z > 3.0, "walked {}", end.z);
     }
