@@ -1,0 +1,215 @@
+//! Text to human and Q&A: the action classifier (trained on the train split) scores whether
+//! each generated motion performs the prompt's action(s); FID, Diversity and MMod on its
+//! penultimate features.
+
+use motionglot_core::model::template::Task;
+use motionglot_core::motion::human::{recover_from_ric, Pose};
+
+use super::{mmod_prompt_count, percent, uses_held_out_phrasing};
+use crate::eval::classifier::{
+    class_index, joint_features, set_match, ActionClassifier, ClassifierConfig, Example,
+};
+use crate::eval::data::spread_indices;
+use crate::eval::metrics::{fid, mmod};
+use crate::eval::report::{AccuracyGroup, HumanReport};
+use crate::eval::runner::{Job, Outcome, Prompt, Sample};
+use crate::eval::{phase_seed, Context, EvalData, EvalError, Phase};
+
+pub(in crate::eval) struct HumanPrompt<'a> {
+    text: String,
+    /// The text uses a test-only phrasing (a synonym never seen in training).
+    novel_phrasing: bool,
+    labels: Vec<usize>,
+    /// The real motion's HumanML3D features.
+    features: &'a [f32],
+}
+
+/// One prompt per text-to-human sample (its first caption), at most `limit`, spread over the set.
+pub(in crate::eval) fn text_to_human_prompts(
+    data: &EvalData,
+    limit: Option<usize>,
+) -> Vec<HumanPrompt<'_>> {
+    let held_out = crate::data::human_text::held_out_templates();
+    spread_indices(data.human.len(), limit)
+        .into_iter()
+        .map(|i| {
+            let s = &data.human[i];
+            let caption = s.captions.first();
+            HumanPrompt {
+                text: caption.map(|c| c.text.clone()).unwrap_or_default(),
+                novel_phrasing: caption
+                    .is_some_and(|c| uses_held_out_phrasing(&c.templates, &held_out)),
+                labels: s.actions.iter().map(|a| class_index(a.kind())).collect(),
+                features: &s.features,
+            }
+        })
+        .collect()
+}
+
+/// One prompt per question sample, at most `limit`, spread over the set.
+pub(in crate::eval) fn question_prompts(
+    data: &EvalData,
+    limit: Option<usize>,
+) -> Vec<HumanPrompt<'_>> {
+    let held_out = crate::data::questions::held_out_templates();
+    spread_indices(data.questions.len(), limit)
+        .into_iter()
+        .map(|i| {
+            let s = &data.questions[i];
+            HumanPrompt {
+                text: s.question.clone(),
+                novel_phrasing: uses_held_out_phrasing(&s.templates, &held_out),
+                labels: vec![class_index(s.action.kind())],
+                features: &s.features,
+            }
+        })
+        .collect()
+}
+
+fn human_joint_features(features: &[f32], fps: f32) -> Option<Vec<f32>> {
+    let joints = recover_from_ric(features).ok()?;
+    (!joints.is_empty()).then(|| joint_features(&joints, fps))
+}
+
+pub(in crate::eval) fn train_classifier(
+    data: &EvalData,
+    config: &ClassifierConfig,
+) -> Result<ActionClassifier, EvalError> {
+    let fps = motionglot_core::motion::human::FPS;
+    let mut examples = Vec::new();
+    for s in &data.train_human {
+        if let Some(features) = human_joint_features(&s.features, fps) {
+            let labels = s.actions.iter().map(|a| class_index(a.kind())).collect();
+            examples.push(Example { features, labels });
+        }
+    }
+    for s in &data.train_questions {
+        if let Some(features) = human_joint_features(&s.features, fps) {
+            let labels = vec![class_index(s.action.kind())];
+            examples.push(Example { features, labels });
+        }
+    }
+    if examples.is_empty() {
+        return Err(EvalError::Invalid(
+            "no train-split human motions to train the action classifier on (see --data and \
+             --classifier-samples)"
+                .into(),
+        ));
+    }
+    Ok(ActionClassifier::train(&examples, config)?)
+}
+
+fn joints_of(outcome: &Outcome) -> Option<&[Pose]> {
+    match outcome {
+        Ok(Sample::Human(s)) => Some(&s.joints),
+        _ => None,
+    }
+}
+
+pub(in crate::eval) fn human_task(
+    cx: &Context,
+    classifier: &ActionClassifier,
+    prompts: &[HumanPrompt],
+    task: Task,
+) -> Result<HumanReport, EvalError> {
+    let (phase, mmod_phase, label) = if task == Task::Answer {
+        (Phase::Answer, Phase::AnswerMmod, "Q&A")
+    } else {
+        (Phase::Human, Phase::HumanMmod, "text to human")
+    };
+    cx.note(&format!("{label}: {} prompts", prompts.len()));
+    let job = |i: usize, p: &HumanPrompt, samples: usize, phase: Phase| Job {
+        task,
+        input: Prompt::Text(p.text.clone()),
+        samples,
+        seed: phase_seed(cx.options.seed, phase, i),
+        sampling: cx.options.sampling,
+    };
+    let jobs: Vec<Job> = prompts
+        .iter()
+        .enumerate()
+        .map(|(i, p)| job(i, p, 1, phase))
+        .collect();
+    let outcomes: Vec<Outcome> = cx
+        .run(&jobs, label)
+        .into_iter()
+        .map(|mut o| o.pop().unwrap_or_else(|| Err("no sample".into())))
+        .collect();
+    let fps = cx.fps;
+    let generated: Vec<(usize, Vec<f32>)> = outcomes
+        .iter()
+        .enumerate()
+        .filter_map(|(i, o)| joints_of(o).map(|j| (i, joint_features(j, fps))))
+        .collect();
+    let failed = prompts.len() - generated.len();
+    let classified = classifier.classify(generated.iter().map(|(_, f)| f.as_slice()))?;
+    let correct: Vec<usize> = generated
+        .iter()
+        .zip(&classified)
+        .filter(|((i, _), c)| set_match(&c.scores, &prompts[*i].labels))
+        .map(|((i, _), _)| *i)
+        .collect();
+    let hits = correct.len();
+    let group = |novel: bool| {
+        let prompts_in = prompts.iter().filter(|p| p.novel_phrasing == novel).count();
+        let hits_in = correct
+            .iter()
+            .filter(|&&i| prompts[i].novel_phrasing == novel)
+            .count();
+        AccuracyGroup {
+            prompts: prompts_in,
+            accuracy: percent(hits_in, prompts_in),
+        }
+    };
+    let real: Vec<(usize, Vec<f32>)> = prompts
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| {
+            human_joint_features(p.features, motionglot_core::motion::human::FPS).map(|f| (i, f))
+        })
+        .collect();
+    let real_classified = classifier.classify(real.iter().map(|(_, f)| f.as_slice()))?;
+    let real_hits = real
+        .iter()
+        .zip(&real_classified)
+        .filter(|((i, _), c)| set_match(&c.scores, &prompts[*i].labels))
+        .count();
+    let gen_embeddings: Vec<Vec<f64>> = classified.into_iter().map(|c| c.embedding).collect();
+    let real_embeddings: Vec<Vec<f64>> = real_classified.into_iter().map(|c| c.embedding).collect();
+    let mmod_prompts = mmod_prompt_count(cx, prompts.len());
+    cx.note(&format!(
+        "{label} MMod: {mmod_prompts} prompts x {}",
+        cx.options.mmod_samples
+    ));
+    let mmod_jobs: Vec<Job> = prompts[..mmod_prompts]
+        .iter()
+        .enumerate()
+        .map(|(i, p)| job(i, p, cx.options.mmod_samples, mmod_phase))
+        .collect();
+    let mut groups = Vec::with_capacity(mmod_prompts);
+    for outs in cx.run(&mmod_jobs, &format!("{label} MMod")) {
+        let features: Vec<Vec<f32>> = outs
+            .iter()
+            .filter_map(joints_of)
+            .map(|j| joint_features(j, fps))
+            .collect();
+        let classified = classifier.classify(features.iter().map(Vec::as_slice))?;
+        groups.push(classified.into_iter().map(|c| c.embedding).collect());
+    }
+    let salt = if task == Task::Answer { 7 } else { 5 };
+    Ok(HumanReport {
+        prompts: prompts.len(),
+        samples: prompts.len(),
+        failed,
+        accuracy: percent(hits, prompts.len()),
+        seen_phrasing: group(false),
+        novel_phrasing: group(true),
+        real_accuracy: percent(real_hits, real.len()),
+        fid: fid(&gen_embeddings, &real_embeddings),
+        diversity: cx.diversity(&gen_embeddings, salt),
+        real_diversity: cx.diversity(&real_embeddings, salt + 1),
+        mmod: mmod(&groups),
+        mmod_prompts,
+        mmod_samples: cx.options.mmod_samples,
+    })
+}

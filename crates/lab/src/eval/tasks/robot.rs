@@ -1,0 +1,227 @@
+//! Text to robot (direction adherence, back-translation, Diversity, MMod) and sentiment to
+//! gait, which the same samples answer.
+
+use motionglot_core::engine::request::MotionInput;
+use motionglot_core::engine::sampling::SamplingParams;
+use motionglot_core::model::template::{Gait, Task};
+
+use super::{mmod_prompt_count, percent, scaled, uses_held_out_phrasing};
+use crate::eval::data::spread_indices;
+use crate::eval::metrics::{corpus_bleu, corpus_rouge_l, mmod, tokenize, Standardizer};
+use crate::eval::report::{AdherenceGroup, GaitReport, TextToRobotReport};
+use crate::eval::robot_checks::{check_program, follows_in_some_timing, robot_features};
+use crate::eval::runner::{Job, Outcome, Prompt, Sample};
+use crate::eval::{phase_seed, Context, EvalData, Phase};
+
+fn gait_of(gait: crate::data::Gait) -> Gait {
+    match gait {
+        crate::data::Gait::Trot => Gait::Trot,
+        crate::data::Gait::Gallop => Gait::Gallop,
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct PhrasingGroup {
+    prompts: usize,
+    follows: usize,
+    follows_free: usize,
+}
+
+impl PhrasingGroup {
+    fn report(&self) -> AdherenceGroup {
+        AdherenceGroup {
+            prompts: self.prompts,
+            direction_adherence: percent(self.follows, self.prompts),
+            direction_adherence_free_timing: percent(self.follows_free, self.prompts),
+        }
+    }
+}
+
+pub(in crate::eval) fn text_to_robot(
+    cx: &Context,
+    data: &EvalData,
+) -> (TextToRobotReport, GaitReport) {
+    let prompts: Vec<_> = spread_indices(data.robot.len(), cx.options.limit)
+        .into_iter()
+        .map(|i| &data.robot[i])
+        .collect();
+    cx.note(&format!("text to robot: {} prompts", prompts.len()));
+    let job = |i: usize, text: &str, samples: usize, phase: Phase| Job {
+        task: Task::Robot,
+        input: Prompt::Text(text.to_owned()),
+        samples,
+        seed: phase_seed(cx.options.seed, phase, i),
+        sampling: cx.options.sampling,
+    };
+    let text = |s: &crate::data::RobotSample| {
+        s.captions
+            .first()
+            .map(|c| c.text.clone())
+            .unwrap_or_default()
+    };
+    let jobs: Vec<Job> = prompts
+        .iter()
+        .enumerate()
+        .map(|(i, s)| job(i, &text(s), 1, Phase::Robot))
+        .collect();
+    let outcomes: Vec<Outcome> = cx
+        .run(&jobs, "text to robot")
+        .into_iter()
+        .map(|mut o| o.pop().unwrap_or_else(|| Err("no sample".into())))
+        .collect();
+    let novel_templates = crate::data::robot_text::held_out_templates();
+    let novel_phrasing = |s: &crate::data::RobotSample| {
+        s.captions
+            .first()
+            .is_some_and(|c| uses_held_out_phrasing(&c.templates, &novel_templates))
+    };
+    let mut failed = 0;
+    let (mut follows, mut real_follows) = (0, 0);
+    let (mut follows_free, mut real_follows_free) = (0, 0);
+    // [seen phrasings, novel phrasings]: prompts, span-aligned hits, free-timing hits.
+    let mut by_phrasing = [PhrasingGroup::default(); 2];
+    let frames_per_token = cx.bundle.config.motion.frames_per_token;
+    let (mut gait_hits, mut gallop_answers, mut gallop_hits, mut gallop_prompts) = (0, 0, 0, 0);
+    let mut generated_features = Vec::new();
+    let mut real_features = Vec::new();
+    let mut back_jobs = Vec::new();
+    let mut back_owner = Vec::new();
+    for (i, (prompt, outcome)) in prompts.iter().zip(&outcomes).enumerate() {
+        if check_program(
+            &prompt.program,
+            &prompt.spans,
+            prompt.frames,
+            &prompt.velocities,
+            cx.fps,
+        )
+        .follows
+        {
+            real_follows += 1;
+        }
+        real_follows_free += usize::from(follows_in_some_timing(
+            &prompt.program,
+            &prompt.velocities,
+            cx.fps,
+            frames_per_token,
+        ));
+        real_features.push(robot_features(&prompt.velocities, cx.fps));
+        let group = &mut by_phrasing[usize::from(novel_phrasing(prompt))];
+        group.prompts += 1;
+        let wanted = gait_of(prompt.program.gait);
+        gallop_prompts += usize::from(wanted == Gait::Gallop);
+        let Ok(Sample::Robot(sample)) = outcome else {
+            failed += 1;
+            continue;
+        };
+        let velocities = sample.velocities.clone();
+        let check = check_program(
+            &prompt.program,
+            &prompt.spans,
+            prompt.frames,
+            &velocities,
+            cx.fps,
+        );
+        let free = follows_in_some_timing(&prompt.program, &velocities, cx.fps, frames_per_token);
+        follows += usize::from(check.follows);
+        follows_free += usize::from(free);
+        group.follows += usize::from(check.follows);
+        group.follows_free += usize::from(free);
+        gait_hits += usize::from(sample.gait == Some(wanted));
+        if sample.gait == Some(Gait::Gallop) {
+            gallop_answers += 1;
+            gallop_hits += usize::from(wanted == Gait::Gallop);
+        }
+        generated_features.push(robot_features(&velocities, cx.fps));
+        if !sample.tokens.is_empty() {
+            back_jobs.push(Job {
+                task: Task::CaptionRobot,
+                input: Prompt::Motion(MotionInput::RobotCodes(sample.tokens.clone())),
+                samples: 1,
+                seed: phase_seed(cx.options.seed, Phase::BackTranslation, i),
+                sampling: SamplingParams::greedy(),
+            });
+            back_owner.push(i);
+        }
+    }
+    cx.note(&format!("back-translation: {} captions", back_jobs.len()));
+    let mut back_text = vec![String::new(); prompts.len()];
+    for (owner, mut out) in back_owner
+        .into_iter()
+        .zip(cx.run(&back_jobs, "back-translation"))
+    {
+        if let Some(Ok(Sample::Caption(c))) = out.pop() {
+            back_text[owner] = c.text;
+        }
+    }
+    let candidates: Vec<Vec<String>> = back_text.iter().map(|t| tokenize(t)).collect();
+    let references: Vec<Vec<Vec<String>>> = prompts
+        .iter()
+        .map(|p| p.captions.iter().map(|c| tokenize(&c.text)).collect())
+        .collect();
+    let bleu = corpus_bleu(&candidates, &references);
+    let scaler = Standardizer::fit(&real_features);
+    let standardise = |f: &[Vec<f64>]| -> Vec<Vec<f64>> {
+        scaler
+            .as_ref()
+            .map(|s| f.iter().map(|v| s.apply(v)).collect())
+            .unwrap_or_default()
+    };
+    let diversity = cx.diversity(&standardise(&generated_features), 1);
+    let real_diversity = cx.diversity(&standardise(&real_features), 2);
+    let mmod_prompts = mmod_prompt_count(cx, prompts.len());
+    cx.note(&format!(
+        "text to robot MMod: {mmod_prompts} prompts x {}",
+        cx.options.mmod_samples
+    ));
+    let mmod_jobs: Vec<Job> = prompts[..mmod_prompts]
+        .iter()
+        .enumerate()
+        .map(|(i, s)| job(i, &text(s), cx.options.mmod_samples, Phase::RobotMmod))
+        .collect();
+    let groups: Vec<Vec<Vec<f64>>> = cx
+        .run(&mmod_jobs, "text to robot MMod")
+        .into_iter()
+        .map(|outs| {
+            let features: Vec<Vec<f64>> = outs
+                .iter()
+                .filter_map(|o| match o {
+                    Ok(Sample::Robot(s)) => Some(robot_features(&s.velocities, cx.fps)),
+                    _ => None,
+                })
+                .collect();
+            standardise(&features)
+        })
+        .collect();
+    let n = prompts.len();
+    let report = TextToRobotReport {
+        prompts: n,
+        samples: n,
+        failed,
+        direction_adherence: percent(follows, n),
+        real_direction_adherence: percent(real_follows, n),
+        direction_adherence_free_timing: percent(follows_free, n),
+        seen_phrasing: by_phrasing[0].report(),
+        novel_phrasing: by_phrasing[1].report(),
+        real_direction_adherence_free_timing: percent(real_follows_free, n),
+        back_translation_bleu1: scaled(bleu.map(|b| b.at(1))),
+        back_translation_bleu4: scaled(bleu.map(|b| b.at(4))),
+        back_translation_rouge_l: scaled(corpus_rouge_l(&candidates, &references)),
+        diversity,
+        real_diversity,
+        diversity_ratio: match (diversity, real_diversity) {
+            (Some(d), Some(r)) if r > 0.0 => Some(d / r),
+            _ => None,
+        },
+        mmod: mmod(&groups),
+        mmod_prompts,
+        mmod_samples: cx.options.mmod_samples,
+    };
+    let gait = GaitReport {
+        samples: n,
+        gallop_prompts,
+        accuracy: percent(gait_hits, n),
+        gallop_precision: percent(gallop_hits, gallop_answers),
+        gallop_recall: percent(gallop_hits, gallop_prompts),
+    };
+    (report, gait)
+}
