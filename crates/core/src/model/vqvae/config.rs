@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
 use super::{Result, VqVaeError};
@@ -24,6 +25,18 @@ pub enum Activation {
     Silu,
     /// The exact (erf) GELU, as `torch.nn.GELU()`.
     Gelu,
+}
+
+impl Activation {
+    /// The non-linearity applied elementwise; the inference model and its training twin in the
+    /// lab share it so that they cannot drift apart.
+    pub fn apply(self, x: &Tensor) -> candle_core::Result<Tensor> {
+        match self {
+            Self::Relu => x.relu(),
+            Self::Silu => x.silu(),
+            Self::Gelu => x.gelu_erf(),
+        }
+    }
 }
 
 /// Architecture of a T2M-GPT VQ-VAE, in T2M-GPT's own option names so that its
@@ -183,7 +196,7 @@ impl VqVaeConfig {
 
     /// Dilations of the residual blocks in module order: T2M-GPT builds them growing and then
     /// reverses the list, so block 0 has the largest one.
-    pub(super) fn dilations(&self) -> Vec<usize> {
+    pub fn dilations(&self) -> Vec<usize> {
         (0..self.depth)
             .rev()
             .map(|i| self.dilation_growth_rate.saturating_pow(i as u32))

@@ -7,17 +7,6 @@ use candle_nn::{Conv1d, Conv1dConfig, VarBuilder};
 use super::config::{decoder_layer, encoder_layer, Activation, VqVaeConfig};
 use super::{Result, VqVaeError};
 
-// The config only names the activation; what it computes belongs with the layers using it.
-impl Activation {
-    fn apply(self, x: &Tensor) -> candle_core::Result<Tensor> {
-        match self {
-            Self::Relu => x.relu(),
-            Self::Silu => x.silu(),
-            Self::Gelu => x.gelu_erf(),
-        }
-    }
-}
-
 /// A 1-D convolution that zero-pads its input itself. candle's conv1d backward computes
 /// `(l_in - 1) * stride - 2 * padding + ...` in `usize` and panics in debug builds whenever a
 /// sequence is shorter than about twice the padding, which T2M-GPT's 64-frame training

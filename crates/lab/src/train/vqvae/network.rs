@@ -123,9 +123,9 @@ impl ResStack {
     fn new(vb: VarBuilder, cfg: &VqVaeConfig) -> candle_core::Result<Self> {
         let vb = vb.pp("model");
         let w = cfg.width;
-        let blocks = (0..cfg.depth)
-            .rev()
-            .map(|i| cfg.dilation_growth_rate.pow(i as u32))
+        let blocks = cfg
+            .dilations()
+            .into_iter()
             .enumerate()
             .map(|(i, d)| {
                 Ok(ResBlock {
@@ -138,11 +138,7 @@ impl ResStack {
     }
 
     fn forward(&self, x: &Tensor, cfg: &VqVaeConfig) -> candle_core::Result<Tensor> {
-        let act = |x: &Tensor| match cfg.activation {
-            motionglot_core::model::vqvae::Activation::Relu => x.relu(),
-            motionglot_core::model::vqvae::Activation::Silu => x.silu(),
-            motionglot_core::model::vqvae::Activation::Gelu => x.gelu_erf(),
-        };
+        let act = |x: &Tensor| cfg.activation.apply(x);
         let mut h = x.clone();
         for b in &self.0 {
             let y = b.conv2.forward(&act(&b.conv1.forward(&act(&h)?)?)?)?;
