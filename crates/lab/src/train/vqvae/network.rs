@@ -26,7 +26,7 @@ const RIC_LEN: usize = 21 * 3;
 /// gets wrong weight gradients (huggingface/candle#3735, reported for conv2d), which made
 /// training diverge; unfolding with `narrow` and one matmul keeps every op on well-tested
 /// backward rules. Zero padding is applied here, as T2M-GPT's `nn.Conv1d(padding=p)` does.
-struct PConv {
+struct UnfoldedConv {
     /// `[c_out, c_in * kernel]` view of the `[c_out, c_in, kernel]` weight.
     weight: Tensor,
     bias: Tensor,
@@ -37,7 +37,7 @@ struct PConv {
     pad: usize,
 }
 
-impl PConv {
+impl UnfoldedConv {
     fn new(
         vb: VarBuilder,
         c_in: usize,
@@ -113,8 +113,8 @@ impl PConv {
 }
 
 struct ResBlock {
-    conv1: PConv,
-    conv2: PConv,
+    conv1: UnfoldedConv,
+    conv2: UnfoldedConv,
 }
 
 struct ResStack(Vec<ResBlock>);
@@ -129,8 +129,8 @@ impl ResStack {
             .enumerate()
             .map(|(i, d)| {
                 Ok(ResBlock {
-                    conv1: PConv::same(vb.pp(i).pp("conv1"), w, w, d)?,
-                    conv2: PConv::new(vb.pp(i).pp("conv2"), w, w, 1, 1, 1, 0)?,
+                    conv1: UnfoldedConv::same(vb.pp(i).pp("conv1"), w, w, d)?,
+                    conv2: UnfoldedConv::new(vb.pp(i).pp("conv2"), w, w, 1, 1, 1, 0)?,
                 })
             })
             .collect::<candle_core::Result<_>>()?;
@@ -151,13 +151,13 @@ impl ResStack {
 /// The trainable VQ-VAE (encoder, decoder; the codebook is a variable updated by EMA).
 pub struct TrainableVqVae {
     cfg: VqVaeConfig,
-    enc_in: PConv,
-    enc_down: Vec<(PConv, ResStack)>,
-    enc_out: PConv,
-    dec_in: PConv,
-    dec_up: Vec<(ResStack, PConv)>,
-    dec_hidden: PConv,
-    dec_out: PConv,
+    enc_in: UnfoldedConv,
+    enc_down: Vec<(UnfoldedConv, ResStack)>,
+    enc_out: UnfoldedConv,
+    dec_in: UnfoldedConv,
+    dec_up: Vec<(ResStack, UnfoldedConv)>,
+    dec_hidden: UnfoldedConv,
+    dec_out: UnfoldedConv,
     codebook: Var,
 }
 
@@ -185,7 +185,7 @@ impl TrainableVqVae {
             .map(|s| {
                 let vb = enc.pp(2 + s);
                 Ok((
-                    PConv::new(vb.pp(0), w, w, k, cfg.stride_t, 1, p)?,
+                    UnfoldedConv::new(vb.pp(0), w, w, k, cfg.stride_t, 1, p)?,
                     ResStack::new(vb.pp(1), cfg)?,
                 ))
             })
@@ -195,18 +195,18 @@ impl TrainableVqVae {
                 let vb = dec.pp(2 + s);
                 Ok((
                     ResStack::new(vb.pp(0), cfg)?,
-                    PConv::same(vb.pp(2), w, w, 1)?,
+                    UnfoldedConv::same(vb.pp(2), w, w, 1)?,
                 ))
             })
             .collect::<candle_core::Result<_>>()?;
         let model = Self {
-            enc_in: PConv::same(enc.pp(0), cfg.input_dim, w, 1)?,
+            enc_in: UnfoldedConv::same(enc.pp(0), cfg.input_dim, w, 1)?,
             enc_down,
-            enc_out: PConv::same(enc.pp(2 + cfg.down_t), w, cfg.output_emb_width, 1)?,
-            dec_in: PConv::same(dec.pp(0), cfg.output_emb_width, w, 1)?,
+            enc_out: UnfoldedConv::same(enc.pp(2 + cfg.down_t), w, cfg.output_emb_width, 1)?,
+            dec_in: UnfoldedConv::same(dec.pp(0), cfg.output_emb_width, w, 1)?,
             dec_up,
-            dec_hidden: PConv::same(dec.pp(2 + cfg.down_t), w, w, 1)?,
-            dec_out: PConv::same(dec.pp(4 + cfg.down_t), w, cfg.input_dim, 1)?,
+            dec_hidden: UnfoldedConv::same(dec.pp(2 + cfg.down_t), w, w, 1)?,
+            dec_out: UnfoldedConv::same(dec.pp(4 + cfg.down_t), w, cfg.input_dim, 1)?,
             codebook: {
                 vb.get((cfg.nb_code, cfg.code_dim), CODEBOOK)?;
                 lock_vars(varmap)?
@@ -372,7 +372,7 @@ mod tests {
             let (b, c_in, c_out, l) = (2, 3, 4, 10);
             let varmap = VarMap::new();
             let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
-            let conv = PConv::new(vb, c_in, c_out, kernel, stride, dilation, pad).unwrap();
+            let conv = UnfoldedConv::new(vb, c_in, c_out, kernel, stride, dilation, pad).unwrap();
             seeded_init(&varmap, &mut ChaCha8Rng::seed_from_u64(9), |_, _| {
                 Init::Uniform(0.5)
             })
