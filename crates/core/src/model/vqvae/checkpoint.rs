@@ -92,10 +92,9 @@ mod tests {
     use std::path::PathBuf;
 
     use super::*;
-    use crate::model::vqvae::testing::{
-        fixtures_or_skip, human_config, load_fixture, max_abs_diff, Fixture, TOL,
-    };
+    use crate::model::vqvae::testing::{human_config, load_fixture, max_abs_diff, Fixture, TOL};
     use crate::model::vqvae::VqVae;
+    use crate::test_support::fixtures_dir;
 
     fn human_checkpoint_tensors(dir: &Path) -> Result<HashMap<String, Tensor>> {
         Ok(candle_core::safetensors::load(
@@ -113,7 +112,7 @@ mod tests {
 
     #[test]
     fn unprefixed_checkpoint_loads_the_same() -> Result<()> {
-        let Some(dir) = fixtures_or_skip("unprefixed_checkpoint") else {
+        let Some(dir) = fixtures_dir() else {
             return Ok(());
         };
         let stripped = strip_prefix(human_checkpoint_tensors(&dir)?);
@@ -127,7 +126,7 @@ mod tests {
 
     #[test]
     fn checkpoint_problems_name_the_tensor() -> Result<()> {
-        let Some(dir) = fixtures_or_skip("checkpoint_problems") else {
+        let Some(dir) = fixtures_dir() else {
             return Ok(());
         };
         let pth = dir.join("t2mgpt_vqvae_human_small.pth");

@@ -232,7 +232,8 @@ mod tests {
     use std::collections::HashMap;
 
     use super::*;
-    use crate::model::vqvae::testing::{fixtures_or_skip, human_config, random_model};
+    use crate::model::vqvae::testing::{human_config, random_model};
+    use crate::test_support::fixtures_dir;
 
     #[test]
     fn tensor_shapes_match_what_load_creates() -> Result<()> {
@@ -255,7 +256,7 @@ mod tests {
 
     #[test]
     fn arch_json_matches_fixture_description() -> Result<()> {
-        let Some(dir) = fixtures_or_skip("arch_json") else {
+        let Some(dir) = fixtures_dir() else {
             return Ok(());
         };
         let human = VqVaeConfig::from_arch_json(dir.join("t2mgpt_vqvae_human_small.arch.json"))?;

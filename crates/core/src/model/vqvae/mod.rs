@@ -267,13 +267,12 @@ mod testing;
 mod tests {
     use std::sync::Arc;
 
-    use super::testing::{
-        fixtures_or_skip, human_config, load_fixture, max_abs_diff, random_model, Fixture, TOL,
-    };
+    use super::testing::{human_config, load_fixture, max_abs_diff, random_model, Fixture, TOL};
     use super::*;
+    use crate::test_support::fixtures_dir;
 
     fn check_parity(name: &str, ext: &str) -> Result<()> {
-        let Some(dir) = fixtures_or_skip(&format!("parity {name} {ext}")) else {
+        let Some(dir) = fixtures_dir() else {
             return Ok(());
         };
         let Fixture { model, io } = load_fixture(&dir, name, ext)?;

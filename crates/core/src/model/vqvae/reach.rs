@@ -121,9 +121,10 @@ mod tests {
 
     use super::*;
     use crate::model::vqvae::testing::{
-        fixtures_or_skip, human_config, load_fixture, pseudo_random_codes, random_model,
+        human_config, load_fixture, pseudo_random_codes, random_model,
     };
     use crate::model::vqvae::VqVae;
+    use crate::test_support::fixtures_dir;
 
     #[test]
     fn reach_numbers() -> Result<()> {
@@ -184,7 +185,7 @@ mod tests {
 
     #[test]
     fn reach_is_exact_for_fixture_models() -> Result<()> {
-        let Some(dir) = fixtures_or_skip("reach_is_exact_for_fixture_models") else {
+        let Some(dir) = fixtures_dir() else {
             return Ok(());
         };
         for name in ["human", "robot"] {

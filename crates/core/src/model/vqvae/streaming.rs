@@ -87,9 +87,9 @@ impl StreamingDecoder {
 mod tests {
     use super::*;
     use crate::model::vqvae::testing::{
-        fixtures_or_skip, human_config, load_fixture, max_abs_diff, pseudo_random_codes,
-        random_model,
+        human_config, load_fixture, max_abs_diff, pseudo_random_codes, random_model,
     };
+    use crate::test_support::fixtures_dir;
 
     fn rows(t: &Tensor) -> Result<Vec<Vec<f32>>> {
         Ok(t.to_vec2::<f32>()?)
@@ -120,7 +120,7 @@ mod tests {
 
     #[test]
     fn streaming_equals_one_shot_decode() -> Result<()> {
-        let Some(dir) = fixtures_or_skip("streaming_equals_one_shot_decode") else {
+        let Some(dir) = fixtures_dir() else {
             return Ok(());
         };
         for name in ["human", "robot"] {

@@ -1,7 +1,7 @@
 //! Fixtures and small models shared by the VQ-VAE unit tests.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -9,27 +9,6 @@ use candle_nn::{VarBuilder, VarMap};
 use super::{Result, VqVae, VqVaeConfig};
 
 pub(super) const TOL: f32 = 1e-4;
-
-fn fixtures_dir() -> Option<PathBuf> {
-    let default = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures");
-    if default.is_dir() {
-        return Some(default);
-    }
-    std::env::var_os("MOTIONGLOT_FIXTURES")
-        .map(PathBuf::from)
-        .filter(|p| p.is_dir())
-}
-
-/// The fixture directory, or `None` after saying why the test is skipped.
-pub(super) fn fixtures_or_skip(test: &str) -> Option<PathBuf> {
-    let dir = fixtures_dir();
-    if dir.is_none() {
-        eprintln!(
-            "SKIPPED {test}: fixtures not found (../shared/fixtures or $MOTIONGLOT_FIXTURES)"
-        );
-    }
-    dir
-}
 
 pub(super) struct Fixture {
     pub(super) model: VqVae,

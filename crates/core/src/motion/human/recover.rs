@@ -75,30 +75,13 @@ fn validate_features(features: &[f32]) -> Result<usize, HumanMotionError> {
 
 #[cfg(test)]
 mod tests {
-    use std::path::{Path, PathBuf};
-
     use super::*;
     use crate::motion::human::testing::{flat_poses, max_abs_diff};
-
-    fn fixture_dir() -> Option<PathBuf> {
-        let in_repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures");
-        if in_repo.is_dir() {
-            return Some(in_repo);
-        }
-        std::env::var_os("MOTIONGLOT_FIXTURES")
-            .map(PathBuf::from)
-            .filter(|dir| dir.is_dir())
-    }
+    use crate::test_support::fixtures_dir;
 
     #[test]
     fn recover_matches_humanml3d_fixture() {
-        let Some(dir) = fixture_dir() else {
-            eprintln!(
-                "SKIP recover_matches_humanml3d_fixture: no ../shared/fixtures next to the crate \
-                 and MOTIONGLOT_FIXTURES is unset"
-            );
-            return;
-        };
+        let Some(dir) = fixtures_dir() else { return };
         let path = dir.join("humanml3d_recover_from_ric.safetensors");
         let tensors = candle_core::safetensors::load(&path, &candle_core::Device::Cpu)
             .unwrap_or_else(|e| panic!("loading {}: {e}", path.display()));
