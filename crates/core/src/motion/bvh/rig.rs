@@ -6,6 +6,7 @@ use super::PELVIS;
 use crate::motion::human::{JOINT_COUNT, KINEMATIC_CHAINS, RAW_OFFSETS};
 use crate::motion::vec3::{add, norm, scale, sub, unit, Vec3};
 
+/// Each joint's parent in the SMPL tree; the pelvis has none.
 pub(super) fn smpl_parents() -> [Option<usize>; JOINT_COUNT] {
     let mut parent = [None; JOINT_COUNT];
     for chain in KINEMATIC_CHAINS {

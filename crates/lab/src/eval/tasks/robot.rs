@@ -13,6 +13,7 @@ use crate::eval::robot_checks::{check_program, follows_in_some_timing, robot_fea
 use crate::eval::runner::{Job, Outcome, Prompt, Sample};
 use crate::eval::{phase_seed, Context, EvalData, Phase};
 
+/// The model's gait for the gait of a data program.
 fn gait_of(gait: crate::data::Gait) -> Gait {
     match gait {
         crate::data::Gait::Trot => Gait::Trot,
