@@ -14,6 +14,11 @@ fn fixtures() -> Option<PathBuf> {
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures"));
     if dir.is_dir() {
         Some(dir)
+    } else if std::env::var_os("MOTIONGLOT_REQUIRE_FIXTURES").is_some() {
+        panic!(
+            "parity fixtures not found at {} (MOTIONGLOT_REQUIRE_FIXTURES is set)",
+            dir.display()
+        )
     } else {
         eprintln!("skipping: parity fixtures not found at {}", dir.display());
         None

@@ -102,10 +102,9 @@ spec:
                   name: motionglot-api-keys
                   key: api-keys
                   optional: false
-          # The same keys as a file, for --api-keys-file once it exists (pass it with
-          # `args: ["--api-keys-file", "/etc/motionglot/api-keys/api-keys"]` then: today's
-          # binary rejects the unknown flag). A mounted Secret follows a key rotation without a
-          # restart; an environment variable does not.
+          # The same keys as a file, for `args: ["--api-keys-file",
+          # "/etc/motionglot/api-keys/api-keys"]` where a file is preferred to the variable
+          # (keys are read at start either way: restart the pods after a rotation).
           volumeMounts:
             - name: api-keys
               mountPath: /etc/motionglot/api-keys

@@ -21,6 +21,9 @@ use motionglot_lab::eval::{evaluate, parse_split, EvalData, EvalOptions};
 pub struct EvalArgs {
     #[arg(long, default_value = DEFAULT_BUNDLE, env = "MOTIONGLOT_BUNDLE")]
     bundle: PathBuf,
+    /// How the GPT's weights are stored while evaluating (compare a fast mode with f32).
+    #[arg(long, value_enum, default_value = "f32")]
+    dtype: super::WeightDtype,
     /// test (held-out combinations and phrasings) or val (in-distribution).
     #[arg(long, default_value = "test")]
     split: String,
@@ -115,7 +118,11 @@ fn execute(args: EvalArgs, out: &mut impl Write) -> anyhow::Result<()> {
         progress: !args.quiet,
     };
     options.validate()?;
-    let bundle = std::sync::Arc::new(ModelBundle::load(&args.bundle, &Device::Cpu)?);
+    let bundle = std::sync::Arc::new(ModelBundle::load_with_weights(
+        &args.bundle,
+        &Device::Cpu,
+        args.dtype.weights(),
+    )?);
     let data = match &args.data {
         Some(dir) => EvalData::load(dir, split, args.classifier_samples)
             .with_context(|| format!("reading the dataset at {}", dir.display()))?,

@@ -33,6 +33,17 @@ pub struct Cli {
     command: Command,
 }
 
+impl Cli {
+    /// The log filter when RUST_LOG is unset: info, except the engine's per-request lines
+    /// for commands that run thousands of requests.
+    pub fn default_log_filter(&self) -> &'static str {
+        match self.command {
+            Command::Eval(_) => "info,motionglot_core::engine=warn",
+            _ => "info",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum LogFormat {
     Text,

@@ -48,7 +48,13 @@ impl Server {
     }
 
     pub fn start_with(bundle: &Path, extra: &[&str]) -> Self {
+        Self::start_with_env(bundle, extra, &[])
+    }
+
+    /// A server whose process gets `env` too (e.g. `MOTIONGLOT_FAULT`).
+    pub fn start_with_env(bundle: &Path, extra: &[&str], env: &[(&str, &str)]) -> Self {
         let mut child = Command::new(env!("CARGO_BIN_EXE_motionglot"))
+            .envs(env.iter().copied())
             .args([
                 "serve",
                 "--http-addr",

@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 
 /// The parity fixtures of `../shared/fixtures` (or `MOTIONGLOT_FIXTURES`); `None`, with a
-/// message, where they are absent so that a checkout without them still tests the rest.
+/// message, where they are absent so that a checkout without them still tests the rest. With
+/// `MOTIONGLOT_REQUIRE_FIXTURES=1` (CI sets it) a missing folder fails the test instead.
 pub fn fixtures_dir() -> Option<PathBuf> {
     let dir = std::env::var_os("MOTIONGLOT_FIXTURES")
         .map(PathBuf::from)
@@ -12,6 +13,11 @@ pub fn fixtures_dir() -> Option<PathBuf> {
         });
     if dir.is_dir() {
         Some(dir)
+    } else if std::env::var_os("MOTIONGLOT_REQUIRE_FIXTURES").is_some() {
+        panic!(
+            "parity fixtures not found at {} (MOTIONGLOT_REQUIRE_FIXTURES is set)",
+            dir.display()
+        )
     } else {
         eprintln!("skipping: parity fixtures not found at {}", dir.display());
         None

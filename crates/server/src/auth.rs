@@ -36,7 +36,8 @@ impl Drop for KeyGuard {
 }
 
 impl ApiKeys {
-    /// Keys from a file (one per line; blank lines and `#` comments skipped) and from a list
+    /// Keys from a file (one per line or comma separated; blank lines and `#` comments
+    /// skipped) and from a list
     /// (e.g. the comma-separated `MOTIONGLOT_API_KEYS`). None when neither gives a key: the
     /// service is then open.
     pub fn load(
@@ -50,9 +51,9 @@ impl ApiKeys {
                 .map_err(|e| anyhow::anyhow!("API key file {}: {e}", path.display()))?;
             keys.extend(
                 text.lines()
-                    .map(str::trim)
-                    .filter(|l| !l.is_empty() && !l.starts_with('#'))
-                    .map(String::from),
+                    .filter(|l| !l.trim_start().starts_with('#'))
+                    .flat_map(|l| l.split(','))
+                    .map(|k| k.trim().to_string()),
             );
         }
         keys.retain(|k| !k.is_empty());

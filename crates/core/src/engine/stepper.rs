@@ -270,14 +270,19 @@ pub fn run_to_completion(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::gpt2::load_hf_dir;
+    use crate::model::presets::{random_bundle, Preset};
     use crate::model::template::{OutputKind, TaskPrefixes};
     use crate::model::vocabulary::VocabLayout;
-    use crate::test_support::fixtures_dir;
 
-    fn tiny_model() -> Option<Gpt2> {
-        let dir = fixtures_dir()?.join("hf_gpt2_tiny");
-        Some(load_hf_dir(&dir, &candle_core::Device::Cpu).unwrap())
+    /// A random GPT over the published vocabulary: these properties need no trained weights.
+    fn tiny_model() -> Gpt2 {
+        let parts = random_bundle(Preset::Tiny, 0).unwrap();
+        let vb = candle_nn::VarBuilder::from_tensors(
+            parts.gpt,
+            candle_core::DType::F32,
+            &candle_core::Device::Cpu,
+        );
+        Gpt2::load(vb, &parts.config.gpt).unwrap()
     }
 
     fn template() -> Template {
@@ -299,7 +304,7 @@ mod tests {
 
     #[test]
     fn the_end_token_waits_for_the_minimum_length() {
-        let Some(model) = tiny_model() else { return };
+        let model = tiny_model();
         let t = template();
         let mut stepper = Stepper::new(&model, &t);
         let prompt = vec![27, 18223, 51681, t.start_token(Task::Goal)];
@@ -325,7 +330,7 @@ mod tests {
 
     #[test]
     fn answers_contain_only_legal_tokens() {
-        let Some(model) = tiny_model() else { return };
+        let model = tiny_model();
         let t = template();
         let mut stepper = Stepper::new(&model, &t);
         let mut seqs: Vec<Sequence> = Task::ALL
@@ -360,7 +365,7 @@ mod tests {
 
     #[test]
     fn a_sample_does_not_depend_on_its_batch() {
-        let Some(model) = tiny_model() else { return };
+        let model = tiny_model();
         let t = template();
         let mut stepper = Stepper::new(&model, &t);
         let mut alone = vec![sequence(&model, Task::Goal, 42)];
