@@ -328,7 +328,11 @@ async fn invalid_requests_get_clear_errors() {
             json!({"velocities": vec![[1e39, 0.0, 0.0]; 8]}),
         )
         .await;
-    assert!(s == 422 || s == 400, "{s} {b}");
+    assert_error(s, &b, 422, "invalid_request");
+    assert!(
+        b["error"]["message"].as_str().unwrap().contains("finite"),
+        "{b}"
+    );
     // Nothing above took the service down.
     assert_eq!(server.get("/health/ready").await.0, 200);
 }

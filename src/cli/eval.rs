@@ -237,9 +237,10 @@ mod tests {
             ("caption_human", "rouge_l"),
             ("caption_robot", "bleu1"),
         ] {
+            let value = &report[section][field];
             assert!(
-                report[section].get(field).is_some(),
-                "{section}.{field} missing"
+                value.as_f64().is_some_and(f64::is_finite),
+                "{section}.{field} is {value}, not a number"
             );
         }
         let markdown = std::fs::read_to_string(&md).unwrap();
