@@ -16,6 +16,9 @@ pub enum BenchCommand {
     Decode(DecodeArgs),
     /// Load test of the HTTP service at several concurrency levels.
     Serve(super::load::LoadArgs),
+    /// Mixed REST, SSE and gRPC-stream load on a running server for a long time: errors,
+    /// latency per window and the server's memory.
+    Soak(super::soak::SoakArgs),
 }
 
 #[derive(Args)]
@@ -39,6 +42,7 @@ pub fn run(command: BenchCommand) -> anyhow::Result<()> {
     match command {
         BenchCommand::Decode(args) => decode(args),
         BenchCommand::Serve(args) => super::load::run(args),
+        BenchCommand::Soak(args) => super::soak::run(args),
     }
 }
 

@@ -55,8 +55,8 @@ pub struct LoadArgs {
     level_timeout_s: u64,
 }
 
-struct Timing {
-    total: Duration,
+pub(super) struct Timing {
+    pub(super) total: Duration,
     first_token: Option<Duration>,
     first_chunk: Option<Duration>,
     tokens: usize,
@@ -226,7 +226,7 @@ async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
     bail!("the benchmark server did not come up")
 }
 
-async fn one_request(
+pub(super) async fn one_request(
     client: &reqwest::Client,
     base: &str,
     text: &str,
@@ -295,7 +295,7 @@ async fn one_request(
     bail!("the stream ended without a done event")
 }
 
-async fn one_stream(
+pub(super) async fn one_stream(
     client: &mut motionglot_server::grpc::pb::motion_glot_service_client::MotionGlotServiceClient<
         tonic::transport::Channel,
     >,
@@ -334,7 +334,7 @@ async fn one_stream(
     bail!("the stream ended without its final chunk")
 }
 
-fn percentiles(values: &mut [f64]) -> serde_json::Value {
+pub(super) fn percentiles(values: &mut [f64]) -> serde_json::Value {
     if values.is_empty() {
         return serde_json::Value::Null;
     }

@@ -9,6 +9,7 @@ mod load;
 mod model_tools;
 mod robot_client;
 mod serve;
+mod soak;
 mod train;
 
 use clap::{Parser, Subcommand};
