@@ -229,3 +229,191 @@ pub fn robot_motion(
         None => return Err(Status::invalid_argument("give velocities or tokens")),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    //! Whatever a client puts in a request message, the service answers with a request that
+    //! passes the checks or with a clear error; nothing panics, nothing is allocated in
+    //! proportion to a length before that length is checked.
+
+    use std::sync::OnceLock;
+
+    use proptest::prelude::*;
+
+    use super::*;
+    use motionglot_core::engine::generate::GenerateError;
+    use motionglot_core::engine::request::TaskRequest;
+    use motionglot_core::model::bundle::ModelBundle;
+    use motionglot_core::model::presets::{random_bundle, Preset};
+
+    fn bundle() -> &'static ModelBundle {
+        static BUNDLE: OnceLock<(tempfile::TempDir, ModelBundle)> = OnceLock::new();
+        let (_, bundle) = BUNDLE.get_or_init(|| {
+            let dir = tempfile::tempdir().unwrap();
+            let bundle = random_bundle(Preset::Tiny, 0)
+                .unwrap()
+                .write(&dir.path().join("tiny"))
+                .unwrap();
+            (dir, bundle)
+        });
+        bundle
+    }
+
+    /// Runs the checks and, when they pass, builds the sequences (encoding motions).
+    fn answer<T>(request: TaskRequest<T>) -> Result<(), GenerateError> {
+        let checked = request.check(bundle())?;
+        checked.sequences(bundle()).map(drop)
+    }
+
+    fn options() -> impl Strategy<Value = Option<pb::GenerationOptions>> {
+        let fields = (
+            any::<Option<u32>>(),
+            any::<Option<u64>>(),
+            prop_oneof![
+                Just(None),
+                (0u32..300).prop_map(Some),
+                any::<u32>().prop_map(Some)
+            ],
+            any::<Option<f32>>(),
+            any::<Option<u32>>(),
+            any::<Option<f32>>(),
+            any::<bool>(),
+            prop_oneof![
+                Just(None),
+                (0u32..300).prop_map(Some),
+                any::<u32>().prop_map(Some)
+            ],
+        );
+        proptest::option::of(fields.prop_map(
+            |(n, seed, max_tokens, temperature, top_k, top_p, greedy, min_tokens)| {
+                pb::GenerationOptions {
+                    // Mostly small counts, so that accepted requests stay cheap to build.
+                    n: n.map(|n| if n % 4 == 0 { n } else { n % 4 }),
+                    seed,
+                    max_tokens,
+                    temperature,
+                    top_k,
+                    top_p,
+                    greedy,
+                    min_tokens,
+                }
+            },
+        ))
+    }
+
+    fn number() -> impl Strategy<Value = f32> {
+        prop_oneof![4 => -3.0f32..3.0, 1 => any::<f32>()]
+    }
+
+    fn joint() -> impl Strategy<Value = pb::Joint> {
+        (number(), number(), number()).prop_map(|(x, y, z)| pb::Joint { x, y, z })
+    }
+
+    fn human_motion_message(
+    ) -> impl Strategy<Value = Option<pb::caption_human_motion_request::Motion>> {
+        use pb::caption_human_motion_request::Motion;
+        let frame = prop_oneof![
+            4 => proptest::collection::vec(joint(), 22..=22),
+            1 => proptest::collection::vec(joint(), 0..30),
+        ]
+        .prop_map(|joints| pb::HumanFrame { joints });
+        proptest::option::of(prop_oneof![
+            proptest::collection::vec(frame, 0..24)
+                .prop_map(|frames| Motion::Joints(pb::HumanFrames { frames })),
+            proptest::collection::vec(number(), 0..263 * 12)
+                .prop_map(|values| Motion::Features(pb::FeatureFrames { values })),
+            proptest::collection::vec(any::<u32>(), 0..40)
+                .prop_map(|tokens| Motion::Tokens(pb::Tokens { tokens })),
+        ])
+    }
+
+    fn robot_motion_message(
+    ) -> impl Strategy<Value = Option<pb::caption_robot_motion_request::Motion>> {
+        use pb::caption_robot_motion_request::Motion;
+        let velocity =
+            (number(), number(), number()).prop_map(|(v_forward, v_left, yaw_rate)| pb::Velocity {
+                v_forward,
+                v_left,
+                yaw_rate,
+            });
+        proptest::option::of(prop_oneof![
+            proptest::collection::vec(velocity, 0..120)
+                .prop_map(|frames| Motion::Velocities(pb::Velocities { frames })),
+            proptest::collection::vec(0u32..600, 0..40)
+                .prop_map(|tokens| Motion::Tokens(pb::Tokens { tokens })),
+        ])
+    }
+
+    #[test]
+    fn well_formed_messages_pass_the_checks() {
+        use pb::caption_robot_motion_request::Motion;
+        let options = ClientOptions::from(None).params();
+        assert!(answer(TaskRequest::robot("walk forward", None, options)).is_ok());
+        let velocities = (0..40)
+            .map(|_| pb::Velocity {
+                v_forward: 0.5,
+                v_left: 0.0,
+                yaw_rate: 0.1,
+            })
+            .collect();
+        let motion = robot_motion(Some(Motion::Velocities(pb::Velocities {
+            frames: velocities,
+        })));
+        assert!(answer(TaskRequest::caption(motion.unwrap(), options)).is_ok());
+        let nan = robot_motion(Some(Motion::Velocities(pb::Velocities {
+            frames: vec![
+                pb::Velocity {
+                    v_forward: f32::NAN,
+                    v_left: 0.0,
+                    yaw_rate: 0.0
+                };
+                8
+            ],
+        })));
+        assert!(matches!(
+            answer(TaskRequest::caption(nan.unwrap(), options)),
+            Err(GenerateError::Invalid(_))
+        ));
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(96))]
+
+        #[test]
+        fn text_requests_are_checked_without_panics(
+            text in "\\PC{0,1100}",
+            gait in any::<i32>(),
+            options in options(),
+        ) {
+            if let Ok(gait) = gait_of(gait) {
+                let _ = answer(TaskRequest::robot(text.clone(), gait, ClientOptions::from(options).params()));
+            }
+            let _ = answer(TaskRequest::human(text.clone(), ClientOptions::from(options).params()));
+            let _ = answer(TaskRequest::answer(text, ClientOptions::from(options).params()));
+        }
+
+        #[test]
+        fn goal_requests_are_checked_without_panics(
+            x in any::<f32>(), y in any::<f32>(), cell in any::<u32>(), options in options(),
+        ) {
+            let params = ClientOptions::from(options).params();
+            let _ = answer(TaskRequest::goal(goal(pb::GoalPoint { x, y }), params));
+            let _ = answer(TaskRequest::goal(Goal::Cell(cell), params));
+        }
+
+        #[test]
+        fn caption_requests_are_checked_without_panics(
+            human in human_motion_message(),
+            robot in robot_motion_message(),
+            options in options(),
+        ) {
+            let params = ClientOptions::from(options).params();
+            if let Ok(motion) = human_motion(human) {
+                let _ = answer(TaskRequest::caption(motion, params));
+            }
+            if let Ok(motion) = robot_motion(robot) {
+                let _ = answer(TaskRequest::caption(motion, params));
+            }
+        }
+    }
+}
