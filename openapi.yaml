@@ -604,8 +604,11 @@ components:
           type:
           - integer
           - 'null'
-          description: Number of samples (decoded in one batch); default 1.
-          minimum: 0
+          description: |-
+            Number of samples (decoded in one batch); default 1, at most GET /v1/models'
+            `limits.max_samples`.
+          maximum: 32
+          minimum: 1
         seed:
           type:
           - integer
@@ -618,7 +621,7 @@ components:
           - integer
           - 'null'
           description: 'Answer length limit in tokens (default and maximum: the bundle''s limit for the task).'
-          minimum: 0
+          minimum: 1
         min_tokens:
           type:
           - integer
@@ -679,9 +682,15 @@ components:
         x:
           type: number
           format: float
+          description: Metres forward, inside the 14 m goal grid centred on the start.
+          minimum: -7
+          exclusiveMaximum: 7
         y:
           type: number
           format: float
+          description: Metres to the left, inside the goal grid.
+          minimum: -7
+          exclusiveMaximum: 7
       additionalProperties: false
     GptInfo:
       type: object
@@ -736,7 +745,12 @@ components:
       properties:
         question:
           type: string
-          description: A situational question, e.g. "How would someone greet a friend across the street?".
+          description: |-
+            A situational question, e.g. "How would someone greet a friend across the street?" (not
+            blank, at most 1000 characters).
+          maxLength: 1000
+          minLength: 1
+          pattern: \S
         include_features:
           type: boolean
         format:
@@ -760,7 +774,10 @@ components:
               items:
                 type: number
                 format: float
-          description: Joint positions [frames][22][3] (metres, Y up); give exactly one of joints, features, tokens.
+          description: |-
+            Joint positions [frames][22][3] (metres, Y up), at least 4 frames (one token); give
+            exactly one of joints, features, tokens.
+          minItems: 4
         features:
           type:
           - array
@@ -770,7 +787,8 @@ components:
             items:
               type: number
               format: float
-          description: HumanML3D features [frames][263] (not normalised).
+          description: HumanML3D features [frames][263] (not normalised), at least 4 frames.
+          minItems: 4
         tokens:
           type:
           - array
@@ -779,7 +797,8 @@ components:
             type: integer
             format: int32
             minimum: 0
-          description: Human motion codes.
+          description: Human motion codes (codebook indices, see GET /v1/models).
+          minItems: 1
         options:
           $ref: '#/components/schemas/GenerationOptions'
       additionalProperties: false
@@ -795,7 +814,12 @@ components:
       properties:
         text:
           type: string
-          description: A description of the motion, e.g. "a person waves with their right hand".
+          description: |-
+            A description of the motion, e.g. "a person waves with their right hand" (not blank, at
+            most 1000 characters).
+          maxLength: 1000
+          minLength: 1
+          pattern: \S
         include_features:
           type: boolean
           description: Include the raw 263-d HumanML3D features of each frame.
@@ -1015,7 +1039,10 @@ components:
             items:
               type: number
               format: float
-          description: Body velocities [frames][3] = (v_forward, v_left, yaw_rate) at 20 fps; or give tokens.
+          description: |-
+            Body velocities [frames][3] = (v_forward, v_left, yaw_rate) at 20 fps, at least 4 frames;
+            or give tokens.
+          minItems: 4
         tokens:
           type:
           - array
@@ -1024,7 +1051,8 @@ components:
             type: integer
             format: int32
             minimum: 0
-          description: Robot motion codes.
+          description: Robot motion codes (codebook indices).
+          minItems: 1
         options:
           $ref: '#/components/schemas/GenerationOptions'
       additionalProperties: false
@@ -1042,6 +1070,7 @@ components:
           - 'null'
           format: int32
           description: The goal as a grid cell (row * 28 + col; see GET /v1/models).
+          maximum: 783
           minimum: 0
         options:
           $ref: '#/components/schemas/GenerationOptions'
@@ -1055,12 +1084,16 @@ components:
       properties:
         text:
           type: string
-          description: The command, e.g. "walk forward, then turn left".
+          description: The command, e.g. "walk forward, then turn left" (not blank, at most 1000 characters).
+          maxLength: 1000
+          minLength: 1
+          pattern: \S
         gait:
           type:
           - string
           - 'null'
           description: 'Force the gait: "trot" or "gallop" (otherwise the model picks it from the phrasing).'
+          pattern: ^(trot|gallop)$
         options:
           $ref: '#/components/schemas/GenerationOptions'
         stream:
@@ -1155,6 +1188,7 @@ components:
           - 'null'
           format: float
           description: '> 0; divides the logits.'
+          exclusiveMinimum: 0
         top_k:
           type:
           - integer
@@ -1167,6 +1201,8 @@ components:
           - 'null'
           format: float
           description: Nucleus sampling mass in (0, 1].
+          maximum: 1
+          exclusiveMinimum: 0
         greedy:
           type: boolean
           description: Always take the most likely token.

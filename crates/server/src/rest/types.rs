@@ -18,10 +18,13 @@ use crate::frontend::{ClientOptions, Finished};
 #[serde(deny_unknown_fields)]
 pub struct Sampling {
     /// > 0; divides the logits.
+    #[schema(exclusive_minimum = 0.0)]
     pub temperature: Option<f32>,
     /// Keep the k most likely tokens; 0 keeps all.
+    #[schema(minimum = 0)]
     pub top_k: Option<usize>,
     /// Nucleus sampling mass in (0, 1].
+    #[schema(exclusive_minimum = 0.0, maximum = 1.0)]
     pub top_p: Option<f32>,
     /// Always take the most likely token.
     #[serde(default)]
@@ -32,13 +35,17 @@ pub struct Sampling {
 #[derive(Debug, Clone, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct GenerationOptions {
-    /// Number of samples (decoded in one batch); default 1.
+    /// Number of samples (decoded in one batch); default 1, at most GET /v1/models'
+    /// `limits.max_samples`.
+    #[schema(minimum = 1, maximum = 32)]
     pub n: Option<usize>,
     /// Random when absent; always echoed in the response. Same request + same seed = same result.
     pub seed: Option<u64>,
     /// Answer length limit in tokens (default and maximum: the bundle's limit for the task).
+    #[schema(minimum = 1)]
     pub max_tokens: Option<usize>,
     /// Content tokens before the answer may end (motions: 0.2 s each), at most max_tokens.
+    #[schema(minimum = 0)]
     pub min_tokens: Option<usize>,
     #[serde(default)]
     pub sampling: Sampling,
@@ -47,9 +54,11 @@ pub struct GenerationOptions {
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RobotMotionRequest {
-    /// The command, e.g. "walk forward, then turn left".
+    /// The command, e.g. "walk forward, then turn left" (not blank, at most 1000 characters).
+    #[schema(min_length = 1, max_length = 1000, pattern = "\\S")]
     pub text: String,
     /// Force the gait: "trot" or "gallop" (otherwise the model picks it from the phrasing).
+    #[schema(pattern = "^(trot|gallop)$")]
     pub gait: Option<String>,
     #[serde(default)]
     pub options: GenerationOptions,
@@ -62,7 +71,11 @@ pub struct RobotMotionRequest {
 #[derive(Debug, Clone, Copy, Deserialize, Serialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct GoalPoint {
+    /// Metres forward, inside the 14 m goal grid centred on the start.
+    #[schema(minimum = -7.0, exclusive_maximum = 7.0)]
     pub x: f32,
+    /// Metres to the left, inside the goal grid.
+    #[schema(minimum = -7.0, exclusive_maximum = 7.0)]
     pub y: f32,
 }
 
@@ -72,6 +85,7 @@ pub struct RobotGoalRequest {
     /// The goal as a position; give this or `cell`.
     pub goal: Option<GoalPoint>,
     /// The goal as a grid cell (row * 28 + col; see GET /v1/models).
+    #[schema(minimum = 0, maximum = 783)]
     pub cell: Option<u32>,
     #[serde(default)]
     pub options: GenerationOptions,
@@ -92,7 +106,9 @@ pub enum HumanFormat {
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct HumanMotionRequest {
-    /// A description of the motion, e.g. "a person waves with their right hand".
+    /// A description of the motion, e.g. "a person waves with their right hand" (not blank, at
+    /// most 1000 characters).
+    #[schema(min_length = 1, max_length = 1000, pattern = "\\S")]
     pub text: String,
     /// Include the raw 263-d HumanML3D features of each frame.
     #[serde(default)]
@@ -108,7 +124,9 @@ pub struct HumanMotionRequest {
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct HumanAnswerRequest {
-    /// A situational question, e.g. "How would someone greet a friend across the street?".
+    /// A situational question, e.g. "How would someone greet a friend across the street?" (not
+    /// blank, at most 1000 characters).
+    #[schema(min_length = 1, max_length = 1000, pattern = "\\S")]
     pub question: String,
     #[serde(default)]
     pub include_features: bool,
@@ -123,11 +141,15 @@ pub struct HumanAnswerRequest {
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct HumanCaptionRequest {
-    /// Joint positions [frames][22][3] (metres, Y up); give exactly one of joints, features, tokens.
+    /// Joint positions [frames][22][3] (metres, Y up), at least 4 frames (one token); give
+    /// exactly one of joints, features, tokens.
+    #[schema(min_items = 4)]
     pub joints: Option<Vec<Vec<[f32; 3]>>>,
-    /// HumanML3D features [frames][263] (not normalised).
+    /// HumanML3D features [frames][263] (not normalised), at least 4 frames.
+    #[schema(min_items = 4)]
     pub features: Option<Vec<Vec<f32>>>,
-    /// Human motion codes.
+    /// Human motion codes (codebook indices, see GET /v1/models).
+    #[schema(min_items = 1)]
     pub tokens: Option<Vec<u32>>,
     #[serde(default)]
     pub options: GenerationOptions,
@@ -136,9 +158,12 @@ pub struct HumanCaptionRequest {
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RobotCaptionRequest {
-    /// Body velocities [frames][3] = (v_forward, v_left, yaw_rate) at 20 fps; or give tokens.
+    /// Body velocities [frames][3] = (v_forward, v_left, yaw_rate) at 20 fps, at least 4 frames;
+    /// or give tokens.
+    #[schema(min_items = 4)]
     pub velocities: Option<Vec<[f32; 3]>>,
-    /// Robot motion codes.
+    /// Robot motion codes (codebook indices).
+    #[schema(min_items = 1)]
     pub tokens: Option<Vec<u32>>,
     #[serde(default)]
     pub options: GenerationOptions,
