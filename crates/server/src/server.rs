@@ -191,6 +191,9 @@ pub async fn serve(
 ) -> anyhow::Result<()> {
     let listener = tokio::net::TcpListener::bind(options.http_addr).await?;
     let local = listener.local_addr()?;
+    if let Some(handle) = metrics.clone() {
+        tokio::spawn(metrics_upkeep(handle));
+    }
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let grpc = match options.grpc_addr {
         Some(addr) => Some(
@@ -303,6 +306,15 @@ async fn start_grpc(
             }),
     );
     Ok((local, task))
+}
+
+/// The recorder keeps histogram samples until an upkeep folds them into their buckets: without
+/// one (or a scrape) they pile up for as long as no one reads /metrics.
+async fn metrics_upkeep(handle: PrometheusHandle) {
+    loop {
+        tokio::time::sleep(Duration::from_secs(5)).await;
+        handle.run_upkeep();
+    }
 }
 
 /// Keeps grpc.health.v1 in step with readiness (polled: the probe must not touch the model).
