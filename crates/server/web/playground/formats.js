@@ -1,7 +1,7 @@
 // Motion file formats, read and written in the page: NumPy .npy (v1.0 written; v1-3 read),
 // BVH (the hierarchy the server's exporter writes, read by forward kinematics) and JSON.
 
-/** The 22 SMPL joints, in the order of the API's joints arrays (src/motion/human.rs). */
+/** The 22 SMPL joints, in the order of the API's joints arrays (crates/core/src/motion/human/skeleton.rs). */
 export const JOINT_NAMES = [
   'pelvis', 'left_hip', 'right_hip', 'spine1', 'left_knee', 'right_knee', 'spine2',
   'left_ankle', 'right_ankle', 'spine3', 'left_foot', 'right_foot', 'neck', 'left_collar',
