@@ -71,14 +71,6 @@ async fn respond<T: output::TaskOutput, B: serde::Serialize + 'static>(
     Ok(Json(body(finished)).into_response())
 }
 
-fn robot_body(f: Finished<output::RobotSample>) -> RobotMotionResponse {
-    f.into()
-}
-
-fn human_body(f: Finished<output::HumanSample>) -> HumanMotionResponse {
-    f.into()
-}
-
 fn delivery(stream: bool, include_features: bool) -> Delivery {
     Delivery {
         stream,
@@ -97,7 +89,13 @@ pub async fn robot_motion(
     let gait = parse_gait(body.gait.as_deref())?;
     let params = ClientOptions::from(&body.options).params();
     let request = TaskRequest::robot(body.text, gait, params);
-    respond(&state, request, delivery(body.stream, false), robot_body).await
+    respond(
+        &state,
+        request,
+        delivery(body.stream, false),
+        RobotMotionResponse::from,
+    )
+    .await
 }
 
 /// Goal-conditioned robot motion.
@@ -113,7 +111,13 @@ pub async fn robot_goal(
         _ => return Err(invalid("give exactly one of goal or cell")),
     };
     let request = TaskRequest::goal(goal, ClientOptions::from(&body.options).params());
-    respond(&state, request, delivery(body.stream, false), robot_body).await
+    respond(
+        &state,
+        request,
+        delivery(body.stream, false),
+        RobotMotionResponse::from,
+    )
+    .await
 }
 
 /// Answers a human-motion request as JSON, SSE or a BVH file of its first sample.
@@ -129,7 +133,7 @@ async fn respond_human(
             state,
             request,
             delivery(stream, include_features),
-            human_body,
+            HumanMotionResponse::from,
         )
         .await;
     }
@@ -195,10 +199,6 @@ pub async fn human_answer(
     .await
 }
 
-fn caption_body(f: Finished<output::CaptionSample>) -> CaptionResponse {
-    f.into()
-}
-
 /// Human motion captioning.
 #[utoipa::path(post, path = "/v1/human/caption", request_body = HumanCaptionRequest, tag = "human",
     responses((status = 200, description = "Captions of the motion", body = CaptionResponse), ErrorResponses))]
@@ -213,7 +213,7 @@ pub async fn human_caption(
         _ => return Err(invalid("give exactly one of joints, features or tokens")),
     };
     let request = TaskRequest::caption(motion, ClientOptions::from(&body.options).params());
-    respond(&state, request, Delivery::default(), caption_body).await
+    respond(&state, request, Delivery::default(), CaptionResponse::from).await
 }
 
 /// Robot motion captioning.
@@ -233,7 +233,7 @@ pub async fn robot_caption(
         _ => return Err(invalid("give exactly one of velocities or tokens")),
     };
     let request = TaskRequest::caption(motion, ClientOptions::from(&body.options).params());
-    respond(&state, request, Delivery::default(), caption_body).await
+    respond(&state, request, Delivery::default(), CaptionResponse::from).await
 }
 
 /// Joint frames of exactly 22 joints each.

@@ -380,29 +380,24 @@ pub struct CaptionResponse {
     pub stats: RequestStats,
 }
 
-impl From<Finished<output::RobotSample>> for RobotMotionResponse {
-    fn from(f: Finished<output::RobotSample>) -> Self {
-        RobotMotionResponse {
-            id: f.id,
-            task: f.task.into(),
-            seed: f.seed,
-            stats: (&f.report).into(),
-            samples: f.report.samples.into_iter().map(Into::into).collect(),
+/// The response body of a motion task: the request's identity, its stats and its samples.
+macro_rules! motion_response {
+    ($($sample:ty => $response:ident),+) => {$(
+        impl From<Finished<$sample>> for $response {
+            fn from(f: Finished<$sample>) -> Self {
+                $response {
+                    id: f.id,
+                    task: f.task.into(),
+                    seed: f.seed,
+                    stats: (&f.report).into(),
+                    samples: f.report.samples.into_iter().map(Into::into).collect(),
+                }
+            }
         }
-    }
+    )+};
 }
 
-impl From<Finished<output::HumanSample>> for HumanMotionResponse {
-    fn from(f: Finished<output::HumanSample>) -> Self {
-        HumanMotionResponse {
-            id: f.id,
-            task: f.task.into(),
-            seed: f.seed,
-            stats: (&f.report).into(),
-            samples: f.report.samples.into_iter().map(Into::into).collect(),
-        }
-    }
-}
+motion_response!(output::RobotSample => RobotMotionResponse, output::HumanSample => HumanMotionResponse);
 
 impl From<Finished<output::CaptionSample>> for CaptionResponse {
     fn from(f: Finished<output::CaptionSample>) -> Self {
