@@ -64,6 +64,8 @@ paths:
       responses:
         '200':
           description: OpenAPI 3.1 document
+          content:
+            application/json: {}
   /v1/human/answer:
     post:
       tags:
@@ -78,11 +80,17 @@ paths:
         required: true
       responses:
         '200':
-          description: Human motions answering the question
+          description: Human motions answering the question, as joints (JSON), a BVH file (format bvh) or server-sent events (stream true)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/HumanMotionResponse'
+            application/x-bvh:
+              schema:
+                type: string
+            text/event-stream:
+              schema:
+                $ref: '#/components/schemas/StreamEvent'
         '400':
           description: Malformed JSON
           content:
@@ -226,11 +234,17 @@ paths:
         required: true
       responses:
         '200':
-          description: Generated human motions as joints (JSON), a BVH file (format bvh) or text/event-stream
+          description: Generated human motions as joints (JSON), a BVH file (format bvh) or server-sent events (stream true)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/HumanMotionResponse'
+            application/x-bvh:
+              schema:
+                type: string
+            text/event-stream:
+              schema:
+                $ref: '#/components/schemas/StreamEvent'
         '400':
           description: Malformed JSON
           content:
@@ -386,11 +400,14 @@ paths:
         required: true
       responses:
         '200':
-          description: Robot motions towards the goal cell, with whether each ended in it
+          description: Robot motions towards the goal cell, with whether each ended in it; server-sent events when stream is true
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/RobotMotionResponse'
+            text/event-stream:
+              schema:
+                $ref: '#/components/schemas/StreamEvent'
         '400':
           description: Malformed JSON
           content:
@@ -460,11 +477,14 @@ paths:
         required: true
       responses:
         '200':
-          description: Generated robot motions (or text/event-stream when stream is true)
+          description: Generated robot motions; server-sent events when stream is true
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/RobotMotionResponse'
+            text/event-stream:
+              schema:
+                $ref: '#/components/schemas/StreamEvent'
         '400':
           description: Malformed JSON
           content:
@@ -613,20 +633,24 @@ components:
           type:
           - integer
           - 'null'
-          format: int64
-          description: Random when absent; always echoed in the response. Same request + same seed = same result.
           minimum: 0
+          description: Random when absent; always echoed in the response. Same request + same seed = same result.
+          maximum: 18446744073709551615
         max_tokens:
           type:
           - integer
           - 'null'
-          description: 'Answer length limit in tokens (default and maximum: the bundle''s limit for the task).'
+          description: |-
+            Answer length limit in tokens; the default, and the cap of larger values, is the
+            bundle's limit for the task.
           minimum: 1
         min_tokens:
           type:
           - integer
           - 'null'
-          description: 'Content tokens before the answer may end (motions: 0.2 s each), at most max_tokens.'
+          description: |-
+            Content tokens before the answer may end (motions: 0.2 s each); values past the answer
+            length limit end the answer at that limit.
           minimum: 0
         sampling:
           $ref: '#/components/schemas/Sampling'
@@ -683,14 +707,14 @@ components:
           type: number
           format: float
           description: Metres forward, inside the 14 m goal grid centred on the start.
-          minimum: -7
-          exclusiveMaximum: 7
+          minimum: -7.0
+          exclusiveMaximum: 7.0
         y:
           type: number
           format: float
           description: Metres to the left, inside the goal grid.
-          minimum: -7
-          exclusiveMaximum: 7
+          minimum: -7.0
+          exclusiveMaximum: 7.0
       additionalProperties: false
     GptInfo:
       type: object
@@ -747,7 +771,8 @@ components:
           type: string
           description: |-
             A situational question, e.g. "How would someone greet a friend across the street?" (not
-            blank, at most 1000 characters).
+            blank, at most 1000 characters; a question longer than the prompt budget is cut at a
+            word boundary, see `stats.prompt_truncated`).
           maxLength: 1000
           minLength: 1
           pattern: \S
@@ -760,6 +785,15 @@ components:
         stream:
           type: boolean
       additionalProperties: false
+      not:
+        required:
+        - format
+        - stream
+        properties:
+          format:
+            const: bvh
+          stream:
+            const: true
     HumanCaptionRequest:
       type: object
       properties:
@@ -774,10 +808,17 @@ components:
               items:
                 type: number
                 format: float
+                minimum: -1000.0
+                maximum: 1000.0
+              minItems: 3
+              maxItems: 3
+            minItems: 22
+            maxItems: 22
           description: |-
             Joint positions [frames][22][3] (metres, Y up), at least 4 frames (one token); give
             exactly one of joints, features, tokens.
           minItems: 4
+          maxItems: 455
         features:
           type:
           - array
@@ -787,8 +828,13 @@ components:
             items:
               type: number
               format: float
+              minimum: -10000.0
+              maximum: 10000.0
+            minItems: 263
+            maxItems: 263
           description: HumanML3D features [frames][263] (not normalised), at least 4 frames.
           minItems: 4
+          maxItems: 455
         tokens:
           type:
           - array
@@ -797,11 +843,29 @@ components:
             type: integer
             format: int32
             minimum: 0
+            maximum: 255
           description: Human motion codes (codebook indices, see GET /v1/models).
           minItems: 1
+          maxItems: 113
         options:
           $ref: '#/components/schemas/GenerationOptions'
       additionalProperties: false
+      oneOf:
+      - required:
+        - joints
+        properties:
+          joints:
+            type: array
+      - required:
+        - features
+        properties:
+          features:
+            type: array
+      - required:
+        - tokens
+        properties:
+          tokens:
+            type: array
     HumanFormat:
       type: string
       enum:
@@ -816,7 +880,8 @@ components:
           type: string
           description: |-
             A description of the motion, e.g. "a person waves with their right hand" (not blank, at
-            most 1000 characters).
+            most 1000 characters; a text longer than the prompt budget is cut at a word boundary,
+            see `stats.prompt_truncated`).
           maxLength: 1000
           minLength: 1
           pattern: \S
@@ -830,6 +895,15 @@ components:
         stream:
           type: boolean
       additionalProperties: false
+      not:
+        required:
+        - format
+        - stream
+        properties:
+          format:
+            const: bvh
+          stream:
+            const: true
     HumanMotionResponse:
       type: object
       required:
@@ -1007,6 +1081,7 @@ components:
       type: object
       required:
       - prompt_tokens
+      - prompt_truncated
       - generated_tokens
       - queue_ms
       - inference_ms
@@ -1015,6 +1090,11 @@ components:
         prompt_tokens:
           type: integer
           minimum: 0
+        prompt_truncated:
+          type: boolean
+          description: |-
+            The text was cut to its longest prefix (at a word boundary) that fits the bundle's
+            prompt budget (GET /v1/models' `limits.max_prompt_tokens`).
         generated_tokens:
           type: integer
           minimum: 0
@@ -1039,10 +1119,15 @@ components:
             items:
               type: number
               format: float
+              minimum: -100.0
+              maximum: 100.0
+            minItems: 3
+            maxItems: 3
           description: |-
             Body velocities [frames][3] = (v_forward, v_left, yaw_rate) at 20 fps, at least 4 frames;
             or give tokens.
           minItems: 4
+          maxItems: 455
         tokens:
           type:
           - array
@@ -1051,11 +1136,24 @@ components:
             type: integer
             format: int32
             minimum: 0
+            maximum: 127
           description: Robot motion codes (codebook indices).
           minItems: 1
+          maxItems: 113
         options:
           $ref: '#/components/schemas/GenerationOptions'
       additionalProperties: false
+      oneOf:
+      - required:
+        - velocities
+        properties:
+          velocities:
+            type: array
+      - required:
+        - tokens
+        properties:
+          tokens:
+            type: array
     RobotGoalRequest:
       type: object
       properties:
@@ -1077,6 +1175,17 @@ components:
         stream:
           type: boolean
       additionalProperties: false
+      oneOf:
+      - required:
+        - goal
+        properties:
+          goal:
+            type: object
+      - required:
+        - cell
+        properties:
+          cell:
+            type: integer
     RobotMotionRequest:
       type: object
       required:
@@ -1084,7 +1193,10 @@ components:
       properties:
         text:
           type: string
-          description: The command, e.g. "walk forward, then turn left" (not blank, at most 1000 characters).
+          description: |-
+            The command, e.g. "walk forward, then turn left" (not blank, at most 1000
+            characters; a text longer than the prompt budget is cut at a word boundary, see
+            `stats.prompt_truncated`).
           maxLength: 1000
           minLength: 1
           pattern: \S
@@ -1187,8 +1299,9 @@ components:
           - number
           - 'null'
           format: float
-          description: '> 0; divides the logits.'
-          exclusiveMinimum: 0
+          description: Divides the logits.
+          maximum: 1000
+          minimum: 0.001
         top_k:
           type:
           - integer
@@ -1200,13 +1313,36 @@ components:
           - number
           - 'null'
           format: float
-          description: Nucleus sampling mass in (0, 1].
+          description: Nucleus sampling mass.
           maximum: 1
-          exclusiveMinimum: 0
+          minimum: 1e-6
         greedy:
           type: boolean
           description: Always take the most likely token.
       additionalProperties: false
+    StreamEvent:
+      type: object
+      description: 'One server-sent event of a streamed generation (`"stream": true`), as an SSE client reads it.'
+      required:
+      - event
+      - data
+      properties:
+        event:
+          $ref: '#/components/schemas/StreamEventName'
+        data:
+          type: string
+          description: |-
+            The event's JSON: `admitted` {id, seed, queue_ms}; `tokens` {sample, gait, tokens} (codes
+            as they are drawn); `chunk` {sample, chunk} (frames that can no longer change); `done`
+            the body the same request answers with unstreamed; `error` an error body.
+    StreamEventName:
+      type: string
+      enum:
+      - admitted
+      - tokens
+      - chunk
+      - done
+      - error
 tags:
 - name: robot
   description: Quadruped robot motion

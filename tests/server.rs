@@ -250,7 +250,7 @@ async fn invalid_requests_get_clear_errors() {
         ),
         (
             "/v1/robot/motion",
-            json!({"text": "go", "options": {"max_tokens": 5000}}),
+            json!({"text": "go", "options": {"max_tokens": 0}}),
             "max_tokens",
         ),
         (
@@ -321,6 +321,20 @@ async fn invalid_requests_get_clear_errors() {
         let message = b["error"]["message"].as_str().unwrap();
         assert!(message.contains(needle), "{path} {body}: {message}");
     }
+    let (s, b) = server
+        .post(
+            "/v1/robot/caption",
+            json!({"velocities": vec![[150.0, 0.0, 0.0]; 8]}),
+        )
+        .await;
+    assert_error(s, &b, 422, "invalid_request");
+    assert!(
+        b["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("within ±100"),
+        "{b}"
+    );
     // Numbers too large for f32 are not finite after parsing.
     let (s, b) = server
         .post(
@@ -335,6 +349,31 @@ async fn invalid_requests_get_clear_errors() {
     );
     // Nothing above took the service down.
     assert_eq!(server.get("/health/ready").await.0, 200);
+}
+
+#[tokio::test]
+async fn lengths_past_the_bundle_limits_are_held_to_them() {
+    let server = Server::start(&[]);
+    let (_, models) = server.get("/v1/models").await;
+    let models: Value = serde_json::from_str(&models).unwrap();
+    let limit = models["limits"]["max_robot_tokens"].as_u64().unwrap() as usize;
+    let text = "walk forward then turn left ".repeat(60);
+    let body = json!({"text": text, "options": {"seed": 3, "max_tokens": 5000, "min_tokens": 9000,
+        "sampling": {"greedy": true}}});
+    let (s, b) = server.post("/v1/robot/motion", body).await;
+    assert_eq!(s, 200, "{b}");
+    assert_eq!(b["stats"]["prompt_truncated"], true);
+    let prompt = b["stats"]["prompt_tokens"].as_u64().unwrap();
+    assert!(prompt <= models["limits"]["max_prompt_tokens"].as_u64().unwrap());
+    // min_tokens past the limit forbids the end token until the limit: every motion token is
+    // generated (the gait token and the end token come on top).
+    let tokens = b["samples"][0]["tokens"].as_array().unwrap().len();
+    assert_eq!(tokens, limit, "{b}");
+    let (s, b) = server
+        .post("/v1/robot/motion", json!({"text": "walk forward"}))
+        .await;
+    assert_eq!(s, 200);
+    assert_eq!(b["stats"]["prompt_truncated"], false);
 }
 
 #[tokio::test]

@@ -13,6 +13,7 @@ mod soak;
 mod train;
 
 use clap::{Parser, Subcommand};
+use motionglot_core::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
 
 #[derive(Parser)]
 #[command(
@@ -74,8 +75,8 @@ enum Command {
     Serve(serve::ServeArgs),
     /// Stream a robot motion over gRPC and apply its commands at the control rate.
     RobotClient(robot_client::RobotClientArgs),
-    /// Print the OpenAPI document (YAML).
-    Openapi,
+    /// Print the OpenAPI document (YAML) with a bundle's limits.
+    Openapi(OpenapiArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -84,6 +85,12 @@ enum Command {
     Train(train::TrainCommand),
     /// Measure a bundle on held-out synthetic data with the paper's metrics.
     Eval(eval::EvalArgs),
+}
+
+#[derive(clap::Args)]
+pub struct OpenapiArgs {
+    #[arg(long, default_value = DEFAULT_BUNDLE, env = "MOTIONGLOT_BUNDLE")]
+    bundle: std::path::PathBuf,
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -96,10 +103,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Generate(args) => model_tools::generate(args),
         Command::Serve(args) => serve::run(args),
         Command::RobotClient(args) => robot_client::run(args),
-        Command::Openapi => {
+        Command::Openapi(args) => {
+            let bundle = ModelBundle::load(&args.bundle, &candle_core::Device::Cpu)?;
+            let limits = motionglot_server::openapi::BundleLimits::of(&bundle)?;
             print!(
                 "{}",
-                motionglot_server::openapi::yaml().map_err(anyhow::Error::msg)?
+                motionglot_server::openapi::yaml(&limits).map_err(anyhow::Error::msg)?
             );
             Ok(())
         }

@@ -19,6 +19,7 @@ use crate::grpc::{pb, MotionGlotService, StreamConfig, FILE_DESCRIPTOR_SET};
 use crate::listener::{serve_http, HttpLimits, TlsFiles};
 use crate::rest::{self, AppState};
 use motionglot_core::engine::batcher::Engine;
+use motionglot_core::model::bundle::ModelBundle;
 
 /// Who may read `/metrics`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -40,6 +41,11 @@ pub struct Access {
     pub reflection: bool,
     /// Origins whose browser apps may call the API (REST and gRPC-Web).
     pub cors_origins: Vec<String>,
+}
+
+fn openapi_json(bundle: &ModelBundle, max_batch_size: usize) -> anyhow::Result<bytes::Bytes> {
+    let limits = crate::openapi::BundleLimits::of(bundle)?.with_max_batch_size(max_batch_size);
+    Ok(serde_json::to_vec(&crate::openapi::document(&limits))?.into())
 }
 
 pub fn router(
@@ -220,6 +226,7 @@ pub async fn serve(
         frontend: Frontend::new(engine.clone()),
         metrics,
         body_limit: options.body_limit,
+        openapi: openapi_json(engine.bundle(), engine.config().max_batch_size)?,
     });
     let app = router(state, &options.access, &options.http)?;
     let tls = options.tls.as_ref().map(TlsFiles::acceptor).transpose()?;

@@ -102,6 +102,8 @@ pub struct Report<T> {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RequestStats {
     pub prompt_tokens: usize,
+    /// The text was cut to fit the prompt budget.
+    pub prompt_truncated: bool,
     pub generated_tokens: usize,
     pub queue_ms: f64,
     pub inference_ms: f64,

@@ -4,12 +4,12 @@
 
 use std::collections::BTreeMap;
 
-use candle_core::Tensor;
+use candle_core::{DType, Tensor};
 
 use super::generate::GenerateError;
 use super::stepper::{FinishReason, Sequence};
 use crate::model::bundle::{ModelBundle, MotionTokenizer};
-use crate::model::template::{Answer, Gait, OutputKind};
+use crate::model::template::{Answer, Gait, OutputError, OutputKind};
 use crate::motion::human::{self, Pose};
 use crate::motion::robot::{self, BodyVelocity, Pose2};
 
@@ -194,9 +194,23 @@ enum Parsed {
 }
 
 fn parse(bundle: &ModelBundle, sequence: &Sequence) -> Result<Parsed, GenerateError> {
-    let answer = bundle
+    let answer = match bundle
         .template
-        .parse(&bundle.text, sequence.task, sequence.answer(), false)?;
+        .parse(&bundle.text, sequence.task, sequence.answer(), false)
+    {
+        // Ended or cut off (a max_tokens too small for one content token) before any content:
+        // an empty result, which is what was asked for, not a failure.
+        Err(OutputError::Empty) => {
+            return Ok(match sequence.task.output() {
+                OutputKind::Text => Parsed::Text(String::new()),
+                _ => Parsed::Motion {
+                    gait: sequence.forced_gait,
+                    codes: Vec::new(),
+                },
+            })
+        }
+        answer => answer?,
+    };
     Ok(match answer {
         Answer::Text(text) => Parsed::Text(text),
         Answer::Motion { gait, codes } => Parsed::Motion {
@@ -229,6 +243,14 @@ pub fn decode_finished(
                 _ => None,
             })
             .collect();
+        let (empty, members): (Vec<_>, Vec<_>) =
+            members.into_iter().partition(|(_, codes)| codes.is_empty());
+        for (i, _) in empty {
+            let width = tokenizer.vqvae.config().input_dim;
+            features[i] = Some(
+                Tensor::zeros((0, width), DType::F32, tokenizer.vqvae.device()).map_err(Into::into),
+            );
+        }
         for (i, decoded) in decode_grouped(tokenizer, &members) {
             features[i] = Some(decoded);
         }

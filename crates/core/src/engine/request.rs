@@ -9,7 +9,7 @@ use super::output::{CaptionSample, HumanSample, RobotSample};
 use super::sampling::{sample_seed, SamplingParams};
 use super::stepper::{AnswerLength, Sequence};
 use crate::model::bundle::{ModelBundle, MotionTokenizer};
-use crate::model::template::{Gait, OutputKind, Task, TaskInput};
+use crate::model::template::{Gait, OutputKind, Task, TaskInput, TemplateError};
 use crate::motion::human::{self, Pose};
 use crate::motion::robot::{self, BodyVelocity};
 
@@ -17,6 +17,12 @@ use crate::motion::robot::{self, BodyVelocity};
 pub const MAX_SAMPLES: usize = 32;
 /// Longest text (characters) accepted in a prompt.
 pub const MAX_TEXT_CHARS: usize = 1000;
+/// Bounds on the values of captioning inputs, far beyond any real motion; they keep every
+/// accepted value finite through feature extraction and the VQ-VAE encoder.
+pub const MAX_ABS_JOINT_M: f32 = 1e3;
+pub const MAX_ABS_FEATURE: f32 = 1e4;
+/// Metres per second and radians per second.
+pub const MAX_ABS_VELOCITY: f32 = 100.0;
 
 /// Where a goal request points: a position in metres in the start frame, or a grid cell.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -155,6 +161,8 @@ pub struct CheckedRequest {
     token_budget: usize,
     /// The goal cell of a goal request.
     pub goal_cell: Option<u32>,
+    /// The text was cut to fit the prompt budget.
+    pub prompt_truncated: bool,
 }
 
 #[derive(Debug)]
@@ -172,15 +180,12 @@ impl<T> TaskRequest<T> {
         let (params, length) = check_params(bundle, self.task, &self.params)?;
         let max_prompt = bundle.config.motion.max_prompt_tokens;
         let mut goal_cell = None;
+        let mut prompt_truncated = false;
         let (prompt, prompt_len) = match self.prompt {
             Prompt::Text(text) => {
                 let text = check_text(self.task, &text)?;
-                let tokens = bundle.template.prompt(
-                    &bundle.text,
-                    self.task,
-                    &TaskInput::Text(text),
-                    self.gait,
-                )?;
+                let (tokens, truncated) = text_prompt(bundle, self.task, self.gait, &text)?;
+                prompt_truncated = truncated;
                 let len = tokens.len();
                 (CheckedPrompt::Tokens(tokens), len)
             }
@@ -198,16 +203,7 @@ impl<T> TaskRequest<T> {
             }
             Prompt::Motion(motion) => {
                 let codes = code_count(bundle, &motion)?;
-                // The template around the codes, measured on a one-code motion.
-                let one_code = match self.task {
-                    Task::CaptionHuman => TaskInput::HumanCodes(vec![0]),
-                    _ => TaskInput::RobotCodes(vec![0]),
-                };
-                let overhead = bundle
-                    .template
-                    .prompt(&bundle.text, self.task, &one_code, None)?
-                    .len()
-                    - 1;
+                let overhead = motion_prompt_overhead(bundle, self.task)?;
                 let len = overhead + codes;
                 if len > max_prompt {
                     return Err(GenerateError::Invalid(format!(
@@ -249,8 +245,72 @@ impl<T> TaskRequest<T> {
             length,
             prompt,
             goal_cell,
+            prompt_truncated,
         })
     }
+}
+
+/// The prompt of a text task. A text whose prompt would exceed the bundle's prompt budget is cut
+/// to its longest run of whole words that fits (as CLIP-style text encoders truncate), or, when
+/// not even its first word fits, to its longest fitting run of characters; the flag says so, and
+/// responses report it.
+fn text_prompt(
+    bundle: &ModelBundle,
+    task: Task,
+    gait: Option<Gait>,
+    text: &str,
+) -> Result<(Vec<u32>, bool), GenerateError> {
+    let max_prompt = bundle.config.motion.max_prompt_tokens;
+    let prompt_of = |end: usize| {
+        bundle.template.prompt(
+            &bundle.text,
+            task,
+            &TaskInput::Text(text[..end].to_string()),
+            gait,
+        )
+    };
+    let full = prompt_of(text.len())?;
+    if full.len() <= max_prompt {
+        return Ok((full, false));
+    }
+    let word_ends: Vec<usize> = text
+        .char_indices()
+        .zip(text.chars().skip(1).map(Some).chain([None]))
+        .filter(|((_, c), next)| !c.is_whitespace() && next.is_none_or(char::is_whitespace))
+        .map(|((i, c), _)| i + c.len_utf8())
+        .collect();
+    let char_ends: Vec<usize> = text.char_indices().map(|(i, c)| i + c.len_utf8()).collect();
+    for ends in [word_ends, char_ends] {
+        if let Some(tokens) = longest_fitting(&ends, max_prompt, prompt_of)? {
+            return Ok((tokens, true));
+        }
+    }
+    Err(invalid(format!(
+        "the prompt template alone is longer than the {max_prompt} tokens the bundle accepts"
+    )))
+}
+
+/// The prompt of the longest prefix, among those ending at `ends` (the last one being the whole
+/// text, known not to fit), whose prompt fits in `max_prompt` tokens. Tokens grow with the
+/// prefix (the pre-tokeniser splits at word boundaries), so bisection finds it.
+fn longest_fitting(
+    ends: &[usize],
+    max_prompt: usize,
+    prompt_of: impl Fn(usize) -> Result<Vec<u32>, TemplateError>,
+) -> Result<Option<Vec<u32>>, GenerateError> {
+    let (mut fits, mut too_long) = (0, ends.len());
+    let mut best = None;
+    while too_long - fits > 1 {
+        let mid = (fits + too_long) / 2;
+        let tokens = prompt_of(ends[mid - 1])?;
+        if tokens.len() <= max_prompt {
+            fits = mid;
+            best = Some(tokens);
+        } else {
+            too_long = mid;
+        }
+    }
+    Ok(best)
 }
 
 impl CheckedRequest {
@@ -305,6 +365,30 @@ impl CheckedRequest {
     }
 }
 
+/// Prompt tokens of a captioning task besides the motion codes.
+fn motion_prompt_overhead(bundle: &ModelBundle, task: Task) -> Result<usize, GenerateError> {
+    let one_code = match task {
+        Task::CaptionHuman => TaskInput::HumanCodes(vec![0]),
+        _ => TaskInput::RobotCodes(vec![0]),
+    };
+    Ok(bundle
+        .template
+        .prompt(&bundle.text, task, &one_code, None)?
+        .len()
+        - 1)
+}
+
+/// The most motion codes a captioning prompt (`Task::CaptionHuman` or `Task::CaptionRobot`)
+/// takes within the bundle's prompt budget.
+pub fn max_motion_codes(bundle: &ModelBundle, task: Task) -> Result<usize, GenerateError> {
+    let overhead = motion_prompt_overhead(bundle, task)?;
+    Ok(bundle
+        .config
+        .motion
+        .max_prompt_tokens
+        .saturating_sub(overhead))
+}
+
 fn invalid(message: String) -> GenerateError {
     GenerateError::Invalid(message)
 }
@@ -333,19 +417,14 @@ fn check_params(
             params.samples
         )));
     }
+    // Both lengths are bounds on the answer, so values past the bundle's limit are honoured by
+    // the limit itself: a longer answer than the task allows cannot be asked for.
     let limit = default_max_tokens(bundle, task);
-    let max = params.max_new_tokens.unwrap_or(limit);
-    if max == 0 || max > limit {
-        return Err(invalid(format!(
-            "max_tokens must be between 1 and {limit} for task {task}, got {max}"
-        )));
+    let max = params.max_new_tokens.unwrap_or(limit).min(limit);
+    if max == 0 {
+        return Err(invalid("max_tokens must be at least 1".into()));
     }
-    let min = params.min_new_tokens.unwrap_or(0);
-    if min > max {
-        return Err(invalid(format!(
-            "min_tokens {min} is more than max_tokens {max}"
-        )));
-    }
+    let min = params.min_new_tokens.unwrap_or(0).min(max);
     Ok((*params, AnswerLength { min, max }))
 }
 
@@ -403,15 +482,23 @@ fn code_count(bundle: &ModelBundle, motion: &MotionInput) -> Result<usize, Gener
                     flat.len()
                 )));
             }
-            check_finite("features", flat.iter().copied())?;
+            check_bounded("features", flat.iter().copied(), MAX_ABS_FEATURE)?;
             (flat.len() / width, bundle.human.vqvae.frames_per_token())
         }
         MotionInput::HumanJoints(poses) => {
-            check_finite("joints", poses.iter().flatten().flatten().copied())?;
+            check_bounded(
+                "joints",
+                poses.iter().flatten().flatten().copied(),
+                MAX_ABS_JOINT_M,
+            )?;
             (poses.len(), bundle.human.vqvae.frames_per_token())
         }
         MotionInput::RobotVelocities(velocities) => {
-            check_finite("velocities", velocities.iter().flat_map(|v| v.to_array()))?;
+            check_bounded(
+                "velocities",
+                velocities.iter().flat_map(|v| v.to_array()),
+                MAX_ABS_VELOCITY,
+            )?;
             (velocities.len(), bundle.robot.vqvae.frames_per_token())
         }
     };
@@ -423,10 +510,18 @@ fn code_count(bundle: &ModelBundle, motion: &MotionInput) -> Result<usize, Gener
     Ok(frames / fpt)
 }
 
-fn check_finite(field: &str, values: impl IntoIterator<Item = f32>) -> Result<(), GenerateError> {
-    match values.into_iter().position(|v| !v.is_finite()) {
-        Some(i) => Err(invalid(format!(
-            "{field}: value {i} is not a finite number"
+fn check_bounded(
+    field: &str,
+    values: impl IntoIterator<Item = f32>,
+    bound: f32,
+) -> Result<(), GenerateError> {
+    match values
+        .into_iter()
+        .enumerate()
+        .find(|(_, v)| !(v.abs() <= bound))
+    {
+        Some((i, v)) => Err(invalid(format!(
+            "{field}: value {i} is {v}; values must be finite and within ±{bound}"
         ))),
         None => Ok(()),
     }
@@ -443,7 +538,8 @@ pub fn encode(bundle: &ModelBundle, motion: &MotionInput) -> Result<TaskInput, G
             human::FEATURE_DIM,
         )?),
         MotionInput::HumanJoints(joints) => {
-            let flat = human::joints_to_features(joints)?;
+            let flat =
+                human::joints_to_features(joints).map_err(|e| invalid(format!("joints: {e}")))?;
             TaskInput::HumanCodes(encode_flat(&bundle.human, flat, human::FEATURE_DIM)?)
         }
         MotionInput::RobotVelocities(velocities) => {
@@ -470,4 +566,109 @@ fn encode_flat(
     let features = candle_core::Tensor::from_vec(flat, (frames, width), tokenizer.vqvae.device())?
         .narrow(0, 0, usable)?;
     Ok(tokenizer.encode(&features)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::engine::output::RobotSample;
+    use crate::model::presets::{random_bundle, Preset};
+
+    fn bundle() -> (tempfile::TempDir, ModelBundle) {
+        let dir = tempfile::tempdir().unwrap();
+        random_bundle(Preset::Tiny, 3)
+            .unwrap()
+            .write(dir.path())
+            .unwrap();
+        let bundle = ModelBundle::load(dir.path(), &candle_core::Device::Cpu).unwrap();
+        (dir, bundle)
+    }
+
+    fn robot(text: &str, params: GenerationParams) -> TaskRequest<RobotSample> {
+        TaskRequest::robot(text, None, params)
+    }
+
+    #[test]
+    fn a_text_over_the_prompt_budget_is_cut_at_a_word_boundary() {
+        let (_dir, bundle) = bundle();
+        let max_prompt = bundle.config.motion.max_prompt_tokens;
+        // Under the 1000-character limit, over the 128-token budget.
+        let words: Vec<String> = (0..160).map(|i| format!("go{i}")).collect();
+        let checked = robot(&words.join(" "), GenerationParams::seeded(1))
+            .check(&bundle)
+            .unwrap();
+        assert!(checked.prompt_truncated);
+        let CheckedPrompt::Tokens(tokens) = &checked.prompt else {
+            panic!("a text prompt is tokenised at once")
+        };
+        assert!(tokens.len() <= max_prompt);
+        let prompt_of = |k: usize| {
+            let text = TaskInput::Text(words[..k].join(" "));
+            bundle
+                .template
+                .prompt(&bundle.text, Task::Robot, &text, None)
+                .unwrap()
+        };
+        let kept = (1..words.len())
+            .find(|&k| &prompt_of(k) == tokens)
+            .expect("the prompt is the one of a whole-word prefix");
+        assert!(
+            prompt_of(kept + 1).len() > max_prompt,
+            "the longest prefix is kept"
+        );
+    }
+
+    #[test]
+    fn a_single_word_over_the_budget_is_cut_by_characters() {
+        let (_dir, bundle) = bundle();
+        let max_prompt = bundle.config.motion.max_prompt_tokens;
+        // Four bytes, so several byte-level tokens, per character.
+        let checked = robot(&"😀".repeat(500), GenerationParams::seeded(1))
+            .check(&bundle)
+            .unwrap();
+        assert!(checked.prompt_truncated);
+        let CheckedPrompt::Tokens(tokens) = &checked.prompt else {
+            panic!("a text prompt is tokenised at once")
+        };
+        assert!(
+            tokens.len() <= max_prompt && tokens.len() + 4 >= max_prompt,
+            "{}",
+            tokens.len()
+        );
+    }
+
+    #[test]
+    fn a_text_within_the_budget_is_kept_whole() {
+        let (_dir, bundle) = bundle();
+        let checked = robot("walk forward", GenerationParams::seeded(1))
+            .check(&bundle)
+            .unwrap();
+        assert!(!checked.prompt_truncated);
+    }
+
+    #[test]
+    fn lengths_past_the_task_limit_are_held_to_it() {
+        let (_dir, bundle) = bundle();
+        let limit = default_max_tokens(&bundle, Task::Robot);
+        let params = GenerationParams {
+            max_new_tokens: Some(limit * 50),
+            min_new_tokens: Some(limit * 60),
+            ..GenerationParams::seeded(1)
+        };
+        let checked = robot("walk", params).check(&bundle).unwrap();
+        assert_eq!((checked.length.min, checked.length.max), (limit, limit));
+        let params = GenerationParams {
+            max_new_tokens: Some(5),
+            min_new_tokens: Some(9),
+            ..GenerationParams::seeded(1)
+        };
+        let checked = robot("walk", params).check(&bundle).unwrap();
+        assert_eq!((checked.length.min, checked.length.max), (5, 5));
+        let zero = GenerationParams {
+            max_new_tokens: Some(0),
+            ..GenerationParams::seeded(1)
+        };
+        let err = robot("walk", zero).check(&bundle).unwrap_err();
+        assert!(err.to_string().contains("max_tokens"), "{err}");
+    }
 }

@@ -29,11 +29,18 @@ impl Default for SamplingParams {
     }
 }
 
+/// Accepted temperatures. Below the range the scaled logits leave f32's range (and sampling is
+/// greedy in all but name); above it every token is about equally likely.
+pub const MIN_TEMPERATURE: f32 = 1e-3;
+pub const MAX_TEMPERATURE: f32 = 1e3;
+/// The smallest accepted nucleus mass; smaller values keep only the top token anyway.
+pub const MIN_TOP_P: f32 = 1e-6;
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SamplingError {
-    #[error("temperature must be a finite number > 0, got {0}")]
+    #[error("temperature must be between {MIN_TEMPERATURE} and {MAX_TEMPERATURE}, got {0}")]
     Temperature(f32),
-    #[error("top_p must be in (0, 1], got {0}")]
+    #[error("top_p must be between {MIN_TOP_P} and 1, got {0}")]
     TopP(f32),
     #[error("top_k must be at least 1")]
     TopK,
@@ -48,10 +55,10 @@ impl SamplingParams {
     }
 
     pub fn validate(&self) -> Result<(), SamplingError> {
-        if !(self.temperature.is_finite() && self.temperature > 0.0) {
+        if !(MIN_TEMPERATURE..=MAX_TEMPERATURE).contains(&self.temperature) {
             return Err(SamplingError::Temperature(self.temperature));
         }
-        if !(self.top_p > 0.0 && self.top_p <= 1.0) {
+        if !(MIN_TOP_P..=1.0).contains(&self.top_p) {
             return Err(SamplingError::TopP(self.top_p));
         }
         if self.top_k == Some(0) {
@@ -211,7 +218,18 @@ mod tests {
             temperature: f32::NAN,
             ..d
         }));
+        for temperature in [1e-4, 1e4, f32::INFINITY] {
+            assert!(bad(SamplingParams { temperature, ..d }), "{temperature}");
+        }
+        for temperature in [MIN_TEMPERATURE, MAX_TEMPERATURE] {
+            assert!(!bad(SamplingParams { temperature, ..d }), "{temperature}");
+        }
         assert!(bad(SamplingParams { top_p: 0.0, ..d }));
+        assert!(bad(SamplingParams { top_p: 1e-7, ..d }));
+        assert!(!bad(SamplingParams {
+            top_p: MIN_TOP_P,
+            ..d
+        }));
         assert!(bad(SamplingParams { top_p: 1.5, ..d }));
         assert!(bad(SamplingParams {
             top_k: Some(0),

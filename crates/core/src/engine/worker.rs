@@ -99,6 +99,8 @@ pub(crate) struct Worker {
 fn guarded<R>(what: &str, f: impl FnOnce() -> Result<R, GenerateError>) -> Result<R, EngineError> {
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(Ok(value)) => Ok(value),
+        // Found in the request itself (a motion that cannot be encoded): the client's error.
+        Ok(Err(e @ GenerateError::Invalid(_))) => Err(EngineError::Invalid(e)),
         Ok(Err(e)) => Err(EngineError::Internal(format!("{what}: {e}"))),
         Err(_) => Err(EngineError::Internal(format!(
             "{what} panicked on this request"
@@ -527,6 +529,7 @@ fn stats(r: &Running, now: Instant) -> RequestStats {
     let q = &r.queued;
     RequestStats {
         prompt_tokens: r.sequences.iter().map(Sequence::prompt_len).sum(),
+        prompt_truncated: q.checked.prompt_truncated,
         generated_tokens: r.sequences.iter().map(|s| s.generated.len()).sum(),
         queue_ms: ms(r.admitted.duration_since(q.submitted)),
         inference_ms: ms(now.duration_since(r.admitted)),

@@ -80,6 +80,7 @@ fn stats_pb<T>(r: &Report<T>) -> pb::Stats {
     let s = r.stats;
     pb::Stats {
         prompt_tokens: s.prompt_tokens as u32,
+        prompt_truncated: s.prompt_truncated,
         generated_tokens: s.generated_tokens as u32,
         queue_ms: s.queue_ms,
         inference_ms: s.inference_ms,

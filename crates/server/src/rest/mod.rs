@@ -1,6 +1,7 @@
 //! The HTTP codec: JSON bodies decoded into domain requests for the task front-end, answers
 //! encoded as JSON, BVH or server-sent events.
 
+mod json_rules;
 mod sse;
 pub mod types;
 
@@ -30,6 +31,8 @@ pub struct AppState {
     pub frontend: Frontend,
     pub metrics: Option<PrometheusHandle>,
     pub body_limit: usize,
+    /// This server's OpenAPI document (with the loaded bundle's limits), serialised once.
+    pub openapi: bytes::Bytes,
 }
 
 /// `Json` whose rejections become [`ApiError`]s with this service's error body.
@@ -39,8 +42,8 @@ impl<T: serde::de::DeserializeOwned> FromRequest<Arc<AppState>> for ValidJson<T>
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &Arc<AppState>) -> Result<Self, Self::Rejection> {
-        match Json::<T>::from_request(req, state).await {
-            Ok(Json(value)) => Ok(ValidJson(value)),
+        match Json::<json_rules::Object<T>>::from_request(req, state).await {
+            Ok(Json(json_rules::Object(value))) => Ok(ValidJson(value)),
             Err(rejection) => Err(ApiError::from_rejection(rejection, state.body_limit)),
         }
     }
@@ -81,7 +84,7 @@ fn delivery(stream: bool, include_features: bool) -> Delivery {
 
 /// Text to robot motion.
 #[utoipa::path(post, path = "/v1/robot/motion", request_body = RobotMotionRequest, tag = "robot",
-    responses((status = 200, description = "Generated robot motions (or text/event-stream when stream is true)", body = RobotMotionResponse), ErrorResponses))]
+    responses((status = 200, description = "Generated robot motions; server-sent events when stream is true", content((RobotMotionResponse = "application/json"), (StreamEvent = "text/event-stream"))), ErrorResponses))]
 pub async fn robot_motion(
     State(state): State<Arc<AppState>>,
     ValidJson(body): ValidJson<RobotMotionRequest>,
@@ -100,7 +103,7 @@ pub async fn robot_motion(
 
 /// Goal-conditioned robot motion.
 #[utoipa::path(post, path = "/v1/robot/goal", request_body = RobotGoalRequest, tag = "robot",
-    responses((status = 200, description = "Robot motions towards the goal cell, with whether each ended in it", body = RobotMotionResponse), ErrorResponses))]
+    responses((status = 200, description = "Robot motions towards the goal cell, with whether each ended in it; server-sent events when stream is true", content((RobotMotionResponse = "application/json"), (StreamEvent = "text/event-stream"))), ErrorResponses))]
 pub async fn robot_goal(
     State(state): State<Arc<AppState>>,
     ValidJson(body): ValidJson<RobotGoalRequest>,
@@ -165,7 +168,7 @@ async fn respond_human(
 
 /// Text to human motion.
 #[utoipa::path(post, path = "/v1/human/motion", request_body = HumanMotionRequest, tag = "human",
-    responses((status = 200, description = "Generated human motions as joints (JSON), a BVH file (format bvh) or text/event-stream", body = HumanMotionResponse), ErrorResponses))]
+    responses((status = 200, description = "Generated human motions as joints (JSON), a BVH file (format bvh) or server-sent events (stream true)", content((HumanMotionResponse = "application/json"), (String = "application/x-bvh"), (StreamEvent = "text/event-stream"))), ErrorResponses))]
 pub async fn human_motion(
     State(state): State<Arc<AppState>>,
     ValidJson(body): ValidJson<HumanMotionRequest>,
@@ -183,7 +186,7 @@ pub async fn human_motion(
 
 /// A situational question answered with human motion.
 #[utoipa::path(post, path = "/v1/human/answer", request_body = HumanAnswerRequest, tag = "human",
-    responses((status = 200, description = "Human motions answering the question", body = HumanMotionResponse), ErrorResponses))]
+    responses((status = 200, description = "Human motions answering the question, as joints (JSON), a BVH file (format bvh) or server-sent events (stream true)", content((HumanMotionResponse = "application/json"), (String = "application/x-bvh"), (StreamEvent = "text/event-stream"))), ErrorResponses))]
 pub async fn human_answer(
     State(state): State<Arc<AppState>>,
     ValidJson(body): ValidJson<HumanAnswerRequest>,
@@ -361,9 +364,13 @@ pub async fn metrics(State(state): State<Arc<AppState>>) -> Response {
 }
 
 /// This API's OpenAPI document.
-#[utoipa::path(get, path = "/openapi.json", tag = "service", responses((status = 200, description = "OpenAPI 3.1 document")))]
-pub async fn openapi() -> Json<utoipa::openapi::OpenApi> {
-    Json(crate::openapi::spec())
+#[utoipa::path(get, path = "/openapi.json", tag = "service", responses((status = 200, description = "OpenAPI 3.1 document", content_type = "application/json")))]
+pub async fn openapi(State(state): State<Arc<AppState>>) -> Response {
+    (
+        [(header::CONTENT_TYPE, "application/json")],
+        state.openapi.clone(),
+    )
+        .into_response()
 }
 
 /// Unknown routes get the service's error body too.

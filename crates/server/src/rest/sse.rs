@@ -15,6 +15,7 @@ use tokio_stream::wrappers::UnboundedReceiverStream;
 use motionglot_core::engine::batcher::{EngineEvent, Submission};
 use motionglot_core::engine::stream::MotionChunk;
 
+use super::types::StreamEventName;
 use crate::error::ApiError;
 use crate::frontend::Finished;
 
@@ -35,7 +36,7 @@ where
             match event {
                 EngineEvent::Admitted { queue_time } => (
                     json_event(
-                        "admitted",
+                        StreamEventName::Admitted,
                         &json!({ "id": id, "seed": seed, "queue_ms": queue_time.as_secs_f64() * 1e3 }),
                     ),
                     false,
@@ -46,13 +47,13 @@ where
                     codes,
                 } => (
                     json_event(
-                        "tokens",
+                        StreamEventName::Tokens,
                         &json!({ "sample": sample, "gait": gait.map(|g| g.name()), "tokens": codes }),
                     ),
                     false,
                 ),
                 EngineEvent::Chunk { sample, chunk } => (
-                    json_event("chunk", &json!({ "sample": sample, "chunk": chunk_json(&chunk) })),
+                    json_event(StreamEventName::Chunk, &json!({ "sample": sample, "chunk": chunk_json(&chunk) })),
                     false,
                 ),
                 EngineEvent::Finished(report) => {
@@ -62,9 +63,9 @@ where
                         seed,
                         report,
                     };
-                    (json_event("done", &body(finished)), true)
+                    (json_event(StreamEventName::Done, &body(finished)), true)
                 }
-                EngineEvent::Failed(e) => (json_event("error", &ApiError::from(e).body()), true),
+                EngineEvent::Failed(e) => (json_event(StreamEventName::Error, &ApiError::from(e).body()), true),
             }
         })
         .scan(false, |ended, (event, last)| {
@@ -103,9 +104,13 @@ fn chunk_json(chunk: &MotionChunk) -> serde_json::Value {
     }
 }
 
-fn json_event(name: &str, value: &impl Serialize) -> Event {
+fn json_event(name: StreamEventName, value: &impl Serialize) -> Event {
     Event::default()
-        .event(name)
+        .event(name.name())
         .json_data(value)
-        .unwrap_or_else(|_| Event::default().event("error").data("serialisation failed"))
+        .unwrap_or_else(|_| {
+            Event::default()
+                .event(StreamEventName::Error.name())
+                .data("serialisation failed")
+        })
 }

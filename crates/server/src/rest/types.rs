@@ -11,20 +11,22 @@ use motionglot_core::engine::stepper;
 use motionglot_core::model::template;
 use motionglot_core::motion::robot;
 
+use super::json_rules;
 use crate::frontend::{ClientOptions, Finished};
 
 /// How tokens are drawn. Defaults: temperature 1, top_k 50, top_p 1 (MotionGlot's own settings).
 #[derive(Debug, Clone, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Sampling {
-    /// > 0; divides the logits.
-    #[schema(exclusive_minimum = 0.0)]
+    /// Divides the logits.
+    #[schema(minimum = 0.001, maximum = 1000.0)]
     pub temperature: Option<f32>,
     /// Keep the k most likely tokens; 0 keeps all.
     #[schema(minimum = 0)]
+    #[serde(default, deserialize_with = "json_rules::count")]
     pub top_k: Option<usize>,
-    /// Nucleus sampling mass in (0, 1].
-    #[schema(exclusive_minimum = 0.0, maximum = 1.0)]
+    /// Nucleus sampling mass.
+    #[schema(minimum = 0.000001, maximum = 1.0)]
     pub top_p: Option<f32>,
     /// Always take the most likely token.
     #[serde(default)]
@@ -38,29 +40,37 @@ pub struct GenerationOptions {
     /// Number of samples (decoded in one batch); default 1, at most GET /v1/models'
     /// `limits.max_samples`.
     #[schema(minimum = 1, maximum = 32)]
+    #[serde(default, deserialize_with = "json_rules::option")]
     pub n: Option<usize>,
     /// Random when absent; always echoed in the response. Same request + same seed = same result.
+    #[serde(default, deserialize_with = "json_rules::option")]
     pub seed: Option<u64>,
-    /// Answer length limit in tokens (default and maximum: the bundle's limit for the task).
+    /// Answer length limit in tokens; the default, and the cap of larger values, is the
+    /// bundle's limit for the task.
     #[schema(minimum = 1)]
+    #[serde(default, deserialize_with = "json_rules::count")]
     pub max_tokens: Option<usize>,
-    /// Content tokens before the answer may end (motions: 0.2 s each), at most max_tokens.
+    /// Content tokens before the answer may end (motions: 0.2 s each); values past the answer
+    /// length limit end the answer at that limit.
     #[schema(minimum = 0)]
+    #[serde(default, deserialize_with = "json_rules::count")]
     pub min_tokens: Option<usize>,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "json_rules::object")]
     pub sampling: Sampling,
 }
 
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RobotMotionRequest {
-    /// The command, e.g. "walk forward, then turn left" (not blank, at most 1000 characters).
+    /// The command, e.g. "walk forward, then turn left" (not blank, at most 1000
+    /// characters; a text longer than the prompt budget is cut at a word boundary, see
+    /// `stats.prompt_truncated`).
     #[schema(min_length = 1, max_length = 1000, pattern = "\\S")]
     pub text: String,
     /// Force the gait: "trot" or "gallop" (otherwise the model picks it from the phrasing).
     #[schema(pattern = "^(trot|gallop)$")]
     pub gait: Option<String>,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "json_rules::object")]
     pub options: GenerationOptions,
     /// Send server-sent events as motion is decoded.
     #[serde(default)]
@@ -83,11 +93,13 @@ pub struct GoalPoint {
 #[serde(deny_unknown_fields)]
 pub struct RobotGoalRequest {
     /// The goal as a position; give this or `cell`.
+    #[serde(default, deserialize_with = "json_rules::option_object")]
     pub goal: Option<GoalPoint>,
     /// The goal as a grid cell (row * 28 + col; see GET /v1/models).
     #[schema(minimum = 0, maximum = 783)]
+    #[serde(default, deserialize_with = "json_rules::option")]
     pub cell: Option<u32>,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "json_rules::object")]
     pub options: GenerationOptions,
     #[serde(default)]
     pub stream: bool,
@@ -107,7 +119,8 @@ pub enum HumanFormat {
 #[serde(deny_unknown_fields)]
 pub struct HumanMotionRequest {
     /// A description of the motion, e.g. "a person waves with their right hand" (not blank, at
-    /// most 1000 characters).
+    /// most 1000 characters; a text longer than the prompt budget is cut at a word boundary,
+    /// see `stats.prompt_truncated`).
     #[schema(min_length = 1, max_length = 1000, pattern = "\\S")]
     pub text: String,
     /// Include the raw 263-d HumanML3D features of each frame.
@@ -115,7 +128,7 @@ pub struct HumanMotionRequest {
     pub include_features: bool,
     #[serde(default)]
     pub format: HumanFormat,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "json_rules::object")]
     pub options: GenerationOptions,
     #[serde(default)]
     pub stream: bool,
@@ -125,14 +138,15 @@ pub struct HumanMotionRequest {
 #[serde(deny_unknown_fields)]
 pub struct HumanAnswerRequest {
     /// A situational question, e.g. "How would someone greet a friend across the street?" (not
-    /// blank, at most 1000 characters).
+    /// blank, at most 1000 characters; a question longer than the prompt budget is cut at a
+    /// word boundary, see `stats.prompt_truncated`).
     #[schema(min_length = 1, max_length = 1000, pattern = "\\S")]
     pub question: String,
     #[serde(default)]
     pub include_features: bool,
     #[serde(default)]
     pub format: HumanFormat,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "json_rules::object")]
     pub options: GenerationOptions,
     #[serde(default)]
     pub stream: bool,
@@ -150,8 +164,9 @@ pub struct HumanCaptionRequest {
     pub features: Option<Vec<Vec<f32>>>,
     /// Human motion codes (codebook indices, see GET /v1/models).
     #[schema(min_items = 1)]
+    #[serde(default, deserialize_with = "json_rules::option_vec")]
     pub tokens: Option<Vec<u32>>,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "json_rules::object")]
     pub options: GenerationOptions,
 }
 
@@ -164,8 +179,9 @@ pub struct RobotCaptionRequest {
     pub velocities: Option<Vec<[f32; 3]>>,
     /// Robot motion codes (codebook indices).
     #[schema(min_items = 1)]
+    #[serde(default, deserialize_with = "json_rules::option_vec")]
     pub tokens: Option<Vec<u32>>,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "json_rules::object")]
     pub options: GenerationOptions,
 }
 
@@ -332,6 +348,9 @@ impl From<output::CaptionSample> for CaptionSample {
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct RequestStats {
     pub prompt_tokens: usize,
+    /// The text was cut to its longest prefix (at a word boundary) that fits the bundle's
+    /// prompt budget (GET /v1/models' `limits.max_prompt_tokens`).
+    pub prompt_truncated: bool,
     pub generated_tokens: usize,
     pub queue_ms: f64,
     pub inference_ms: f64,
@@ -343,6 +362,7 @@ impl<T> From<&Report<T>> for RequestStats {
         let s = r.stats;
         RequestStats {
             prompt_tokens: s.prompt_tokens,
+            prompt_truncated: s.prompt_truncated,
             generated_tokens: s.generated_tokens,
             queue_ms: s.queue_ms,
             inference_ms: s.inference_ms,
@@ -455,6 +475,38 @@ pub struct GptInfo {
     pub n_head: usize,
     pub n_embd: usize,
     pub n_positions: usize,
+}
+
+/// One server-sent event of a streamed generation (`"stream": true`), as an SSE client reads it.
+#[derive(Debug, Clone, ToSchema)]
+pub struct StreamEvent {
+    pub event: StreamEventName,
+    /// The event's JSON: `admitted` {id, seed, queue_ms}; `tokens` {sample, gait, tokens} (codes
+    /// as they are drawn); `chunk` {sample, chunk} (frames that can no longer change); `done`
+    /// the body the same request answers with unstreamed; `error` an error body.
+    pub data: String,
+}
+
+#[derive(Debug, Clone, Copy, ToSchema)]
+#[schema(rename_all = "lowercase")]
+pub enum StreamEventName {
+    Admitted,
+    Tokens,
+    Chunk,
+    Done,
+    Error,
+}
+
+impl StreamEventName {
+    pub fn name(self) -> &'static str {
+        match self {
+            StreamEventName::Admitted => "admitted",
+            StreamEventName::Tokens => "tokens",
+            StreamEventName::Chunk => "chunk",
+            StreamEventName::Done => "done",
+            StreamEventName::Error => "error",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, ToSchema)]

@@ -25,9 +25,7 @@ pub fn canonicalize(joints: &[Pose]) -> Result<Vec<Pose>, HumanMotionError> {
         .first()
         .ok_or(HumanMotionError::TooFewFrames { frames: 0, min: 1 })?;
     check_finite(joints)?;
-    let [fx, fz] = facing(first)
-        .filter(|f| f[0].hypot(f[1]) > DIRECTION_EPS)
-        .ok_or(HumanMotionError::DegenerateFacing { frame: 0 })?;
+    let [fx, fz] = nearest_facings(joints)[0];
     let turn = Quat::from_yaw(-(fx.atan2(fz)) as f32);
     let floor = joints
         .iter()
@@ -63,6 +61,40 @@ fn facing(pose: &Pose) -> Option<[f64; 2]> {
     (length > DIRECTION_EPS).then(|| [across[2] / length, -across[0] / length])
 }
 
+/// The horizontal facing of each frame, taken from the nearest frame (itself first, the earlier
+/// one on ties) whose hips and shoulders give one; +Z when no frame does. HumanML3D divides by
+/// zero on such frames (all joints at one point, a body lying along the vertical); any finite
+/// clip gets features here, and clips HumanML3D can orient are unaffected.
+fn nearest_facings(poses: &[Pose]) -> Vec<[f64; 2]> {
+    let horizontal: Vec<Option<[f64; 2]>> = poses
+        .iter()
+        .map(|pose| facing(pose).filter(|f| f[0].hypot(f[1]) > DIRECTION_EPS))
+        .collect();
+    let mut before = vec![None; poses.len()];
+    let mut last = None;
+    for (i, f) in horizontal.iter().enumerate() {
+        last = f.map(|f| (i, f)).or(last);
+        before[i] = last;
+    }
+    let mut after = None;
+    let mut nearest = vec![[0.0, 1.0]; poses.len()];
+    for i in (0..poses.len()).rev() {
+        after = horizontal[i].map(|f| (i, f)).or(after);
+        nearest[i] = match (before[i], after) {
+            (Some((b, fb)), Some((a, fa))) => {
+                if i - b <= a - i {
+                    fb
+                } else {
+                    fa
+                }
+            }
+            (Some((_, f)), None) | (None, Some((_, f))) => f,
+            (None, None) => [0.0, 1.0],
+        };
+    }
+    nearest
+}
+
 /// HumanML3D features of a clip of joint positions: N frames give N - 1 feature frames,
 /// returned flat (`(N - 1) * 263` values). The clip is canonicalised first (see
 /// [`canonicalize`]).
@@ -79,7 +111,7 @@ pub fn joints_to_features(joints: &[Pose]) -> Result<Vec<f32>, HumanMotionError>
         });
     }
     let canonical = canonicalize(joints)?;
-    let half_angles = root_half_angle_velocities(&canonical)?;
+    let half_angles = root_half_angle_velocities(&canonical);
     let rotations = heading_rotations(half_angles.iter().copied());
     let mut features = Vec::with_capacity(half_angles.len() * FEATURE_DIM);
     for (frame, pair) in canonical.windows(2).enumerate() {
@@ -93,7 +125,7 @@ pub fn joints_to_features(joints: &[Pose]) -> Result<Vec<f32>, HumanMotionError>
             rotations[frame + 1],
         );
         push_ric(&mut features, now, rotation);
-        for local in &local_rotations(now, rotation, frame)?[1..] {
+        for local in &local_rotations(now, rotation)[1..] {
             features.extend(local.to_cont6d());
         }
         for (a, b) in now.iter().zip(next) {
@@ -105,28 +137,29 @@ pub fn joints_to_features(joints: &[Pose]) -> Result<Vec<f32>, HumanMotionError>
 }
 
 /// Per-frame yaw velocity of the root, as half-angles (one fewer than frames).
-fn root_half_angle_velocities(canonical: &[Pose]) -> Result<Vec<f32>, HumanMotionError> {
-    let forward = canonical
+fn root_half_angle_velocities(canonical: &[Pose]) -> Vec<f32> {
+    let fallback = nearest_facings(canonical);
+    let forward: Vec<[f64; 2]> = canonical
         .iter()
-        .enumerate()
-        .map(|(frame, pose)| facing(pose).ok_or(HumanMotionError::DegenerateFacing { frame }))
-        .collect::<Result<Vec<_>, _>>()?;
-    // Root rotation angle: the yaw that turns the smoothed facing into +Z.
-    let yaws = smooth_nearest(&forward, FACING_SIGMA_FRAMES)
+        .zip(&fallback)
+        .map(|(pose, &nearest)| facing(pose).unwrap_or(nearest))
+        .collect();
+    // Root rotation angle: the yaw that turns the smoothed facing into +Z (where facings that
+    // cancel out leave no direction, the frame's own).
+    let yaws: Vec<f64> = smooth_nearest(&forward, FACING_SIGMA_FRAMES)
         .iter()
-        .enumerate()
-        .map(|(frame, &[x, z])| {
+        .zip(&fallback)
+        .map(|(&[x, z], &[fx, fz])| {
             if x.hypot(z) > DIRECTION_EPS {
-                Ok(-(x.atan2(z)))
+                -(x.atan2(z))
             } else {
-                Err(HumanMotionError::DegenerateFacing { frame })
+                -(fx.atan2(fz))
             }
         })
-        .collect::<Result<Vec<_>, _>>()?;
-    Ok(yaws
-        .windows(2)
+        .collect();
+    yaws.windows(2)
         .map(|w| (wrap_angle(w[1] - w[0]) / 2.0) as f32)
-        .collect())
+        .collect()
 }
 
 /// Into (-pi, pi].
@@ -187,11 +220,8 @@ fn push_foot_contacts(out: &mut Vec<f32>, now: &Pose, next: &Pose) {
 /// there: the shortest arc from its raw offset direction to its actual direction, relative to
 /// the rotation accumulated along the chain. Every chain restarts from the root rotation, the
 /// arm chains that branch off spine3 included, as the original does.
-fn local_rotations(
-    pose: &Pose,
-    root: Quat,
-    frame: usize,
-) -> Result<[Quat; JOINT_COUNT], HumanMotionError> {
+/// A bone of zero length has no direction: it carries no rotation of its own (identity).
+fn local_rotations(pose: &Pose, root: Quat) -> [Quat; JOINT_COUNT] {
     let mut local = [Quat::IDENTITY; JOINT_COUNT];
     local[0] = root;
     for chain in KINEMATIC_CHAINS {
@@ -201,10 +231,7 @@ fn local_rotations(
             let direction = sub(pose[child], pose[parent]);
             let length = norm(direction);
             if length.is_nan() || length <= BONE_EPS {
-                return Err(HumanMotionError::DegenerateBone {
-                    frame,
-                    joint: child,
-                });
+                continue;
             }
             let global = Quat::between(RAW_OFFSETS[child], direction);
             local[child] = accumulated.inverse() * global;
@@ -212,7 +239,7 @@ fn local_rotations(
             accumulated = global;
         }
     }
-    Ok(local)
+    local
 }
 
 #[cfg(test)]
@@ -336,15 +363,34 @@ mod tests {
             joints_to_features(&[pose, broken, pose]),
             Err(HumanMotionError::NonFinite { frame: 1 })
         );
+    }
+
+    #[test]
+    fn poses_humanml3d_cannot_orient_still_get_features() {
+        let pose = Skeleton::default().rest_pose();
+        let features = |clip: &[Pose]| {
+            let flat = joints_to_features(clip).unwrap();
+            assert!(flat.iter().all(|v| v.is_finite()));
+            flat
+        };
+        // All joints at one point: no facing anywhere, no bone direction.
         assert_eq!(
-            joints_to_features(&[[[0.0; 3]; JOINT_COUNT]; 4]),
-            Err(HumanMotionError::DegenerateFacing { frame: 0 })
+            features(&[[[0.0; 3]; JOINT_COUNT]; 4]).len(),
+            3 * FEATURE_DIM
         );
+        // A zero-length bone carries no rotation of its own: its 6-D rotation is the identity.
         let mut collapsed = pose;
         collapsed[4] = collapsed[1];
-        assert_eq!(
-            joints_to_features(&[collapsed, pose]),
-            Err(HumanMotionError::DegenerateBone { frame: 0, joint: 4 })
-        );
+        let flat = features(&[collapsed, pose]);
+        let knee = ROTATIONS_6D.start + (4 - 1) * 6;
+        let identity = Quat::IDENTITY.to_cont6d();
+        assert!(max_abs_diff(flat[knee..knee + 6].iter().copied(), identity) < 1e-6);
+        // A frame that cannot be oriented takes the facing of its nearest neighbour (the
+        // earlier one on a tie).
+        let clip = walk_and_turn(6);
+        let mut stacked = clip.clone();
+        stacked[2] = [clip[2][0]; JOINT_COUNT];
+        assert_eq!(features(&stacked).len(), 5 * FEATURE_DIM);
+        assert_eq!(nearest_facings(&stacked)[2], nearest_facings(&clip)[1]);
     }
 }

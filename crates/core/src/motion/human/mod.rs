@@ -49,10 +49,6 @@ pub enum HumanMotionError {
     TooFewFrames { frames: usize, min: usize },
     #[error("frame {frame} contains a non-finite value")]
     NonFinite { frame: usize },
-    #[error("frame {frame}: hips and shoulders give no horizontal facing direction")]
-    DegenerateFacing { frame: usize },
-    #[error("frame {frame}: the bone ending at joint {joint} has zero length")]
-    DegenerateBone { frame: usize, joint: usize },
     #[error("bone length of joint {joint} must be finite and positive, got {length}")]
     InvalidBoneLength { joint: usize, length: f32 },
 }
