@@ -815,10 +815,10 @@ components:
             minItems: 22
             maxItems: 22
           description: |-
-            Joint positions [frames][22][3] (metres, Y up), at least 4 frames (one token); give
-            exactly one of joints, features, tokens.
-          minItems: 4
-          maxItems: 455
+            Joint positions [frames][22][3] (metres, Y up), at least 5 frames (features, one token
+            per 4 of them, are taken between frames); give exactly one of joints, features, tokens.
+          minItems: 5
+          maxItems: 456
         features:
           type:
           - array

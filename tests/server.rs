@@ -357,7 +357,8 @@ async fn lengths_past_the_bundle_limits_are_held_to_them() {
     let (_, models) = server.get("/v1/models").await;
     let models: Value = serde_json::from_str(&models).unwrap();
     let limit = models["limits"]["max_robot_tokens"].as_u64().unwrap() as usize;
-    let text = "walk forward then turn left ".repeat(60);
+    // Under the 1000-character limit, over the prompt budget.
+    let text = "walk forward then turn left ".repeat(34);
     let body = json!({"text": text, "options": {"seed": 3, "max_tokens": 5000, "min_tokens": 9000,
         "sampling": {"greedy": true}}});
     let (s, b) = server.post("/v1/robot/motion", body).await;
@@ -365,10 +366,14 @@ async fn lengths_past_the_bundle_limits_are_held_to_them() {
     assert_eq!(b["stats"]["prompt_truncated"], true);
     let prompt = b["stats"]["prompt_tokens"].as_u64().unwrap();
     assert!(prompt <= models["limits"]["max_prompt_tokens"].as_u64().unwrap());
-    // min_tokens past the limit forbids the end token until the limit: every motion token is
-    // generated (the gait token and the end token come on top).
-    let tokens = b["samples"][0]["tokens"].as_array().unwrap().len();
-    assert_eq!(tokens, limit, "{b}");
+    // min_tokens past the limit holds the end token back to the end: the answer runs to the
+    // task's answer limit (the gait token, the motion tokens and the end token's slot).
+    let sample = &b["samples"][0];
+    assert_eq!(sample["finish_reason"], "length");
+    assert_eq!(
+        b["stats"]["generated_tokens"].as_u64().unwrap() as usize,
+        limit + 2
+    );
     let (s, b) = server
         .post("/v1/robot/motion", json!({"text": "walk forward"}))
         .await;

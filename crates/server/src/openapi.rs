@@ -83,6 +83,11 @@ impl MotionLimits {
     fn max_frames(&self) -> usize {
         self.max_codes * self.frames_per_token + self.frames_per_token - 1
     }
+
+    /// Joint positions give features between consecutive frames: one frame more.
+    fn joint_frames(&self) -> (usize, usize) {
+        (self.min_frames() + 1, self.max_frames() + 1)
+    }
 }
 
 impl BundleLimits {
@@ -159,11 +164,10 @@ pub fn document(limits: &BundleLimits) -> Value {
 
 fn human_caption(s: &mut Value, limits: &MotionLimits) {
     let props = &mut s["properties"];
-    frames(
-        &mut props["joints"],
-        fixed(JOINT_COUNT, fixed(3, bounded(MAX_ABS_JOINT_M))),
-        limits,
-    );
+    let (min_joints, max_joints) = limits.joint_frames();
+    props["joints"]["items"] = fixed(JOINT_COUNT, fixed(3, bounded(MAX_ABS_JOINT_M)));
+    props["joints"]["minItems"] = json!(min_joints);
+    props["joints"]["maxItems"] = json!(max_joints);
     frames(
         &mut props["features"],
         fixed(FEATURE_DIM, bounded(MAX_ABS_FEATURE)),
@@ -252,7 +256,7 @@ mod tests {
         let doc = document(&limits);
         let schema = |name: &str| &doc["components"]["schemas"][name];
         let joints = &schema("HumanCaptionRequest")["properties"]["joints"];
-        assert_eq!(joints["maxItems"], json!(limits.human.max_frames()));
+        assert_eq!(joints["maxItems"], json!(limits.human.max_frames() + 1));
         assert_eq!(joints["items"]["minItems"], json!(22));
         assert_eq!(joints["items"]["items"]["maxItems"], json!(3));
         let tokens = &schema("RobotCaptionRequest")["properties"]["tokens"];

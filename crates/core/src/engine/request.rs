@@ -491,7 +491,16 @@ fn code_count(bundle: &ModelBundle, motion: &MotionInput) -> Result<usize, Gener
                 poses.iter().flatten().flatten().copied(),
                 MAX_ABS_JOINT_M,
             )?;
-            (poses.len(), bundle.human.vqvae.frames_per_token())
+            let fpt = bundle.human.vqvae.frames_per_token();
+            // Features are velocities between poses: one frame fewer than the joints.
+            if poses.len() <= fpt {
+                return Err(invalid(format!(
+                    "joints needs at least {} frames (features are taken between frames), got {}",
+                    fpt + 1,
+                    poses.len()
+                )));
+            }
+            (poses.len() - 1, fpt)
         }
         MotionInput::RobotVelocities(velocities) => {
             check_bounded(

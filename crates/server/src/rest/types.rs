@@ -155,9 +155,9 @@ pub struct HumanAnswerRequest {
 #[derive(Debug, Clone, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct HumanCaptionRequest {
-    /// Joint positions [frames][22][3] (metres, Y up), at least 4 frames (one token); give
-    /// exactly one of joints, features, tokens.
-    #[schema(min_items = 4)]
+    /// Joint positions [frames][22][3] (metres, Y up), at least 5 frames (features, one token
+    /// per 4 of them, are taken between frames); give exactly one of joints, features, tokens.
+    #[schema(min_items = 5)]
     pub joints: Option<Vec<Vec<[f32; 3]>>>,
     /// HumanML3D features [frames][263] (not normalised), at least 4 frames.
     #[schema(min_items = 4)]
