@@ -89,6 +89,7 @@ pub mod goal;
 pub mod human_actions;
 pub mod human_set;
 pub mod human_text;
+mod lexicon;
 mod parallel;
 pub mod questions;
 mod rng;

@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::rng::{chance, pick, weighted, SampleRng};
+use super::robot_text::{A_LITTLE_M, A_LOT_M, SLIGHT_TURN_DEG};
 use super::splits::{is_held_out_transition, HELD_OUT_ROBOT_TRANSITIONS};
 use super::{Pace, Side};
 
@@ -356,13 +357,28 @@ fn sample_pace(rng: &mut SampleRng) -> Pace {
 fn sample_step(rng: &mut SampleRng, step_type: StepType) -> Step {
     let motion = step_type.motion();
     let amount = match motion {
-        StepMotion::Forward => linear_amount(rng, &[0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0]),
+        StepMotion::Forward => {
+            linear_amount(rng, &[A_LITTLE_M, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, A_LOT_M])
+        }
         StepMotion::Backward | StepMotion::SideStep { .. } => {
-            linear_amount(rng, &[0.5, 1.0, 1.5, 2.0])
+            linear_amount(rng, &[A_LITTLE_M, 1.0, 1.5, 2.0, 3.0])
         }
         StepMotion::Turn { .. } => {
-            if chance(rng, 0.6) {
-                Amount::Degrees(pick(rng, &[30.0, 45.0, 60.0, 90.0, 120.0, 135.0]))
+            if chance(rng, 0.7) {
+                Amount::Degrees(pick(
+                    rng,
+                    &[
+                        15.0,
+                        SLIGHT_TURN_DEG,
+                        45.0,
+                        60.0,
+                        90.0,
+                        120.0,
+                        135.0,
+                        180.0,
+                        270.0,
+                    ],
+                ))
             } else {
                 Amount::Unspecified
             }
@@ -385,7 +401,7 @@ fn sample_step(rng: &mut SampleRng, step_type: StepType) -> Step {
         }
         StepMotion::Stop => {
             if chance(rng, 0.6) {
-                Amount::Seconds(pick(rng, &[1.0, 2.0, 3.0]))
+                Amount::Seconds(pick(rng, &[1.0, 2.0, 3.0, 4.0, 5.0]))
             } else {
                 Amount::Unspecified
             }
@@ -406,7 +422,7 @@ fn sample_step(rng: &mut SampleRng, step_type: StepType) -> Step {
 fn linear_amount<const N: usize>(rng: &mut SampleRng, meters: &[f32; N]) -> Amount {
     match weighted(rng, &[0.4, 0.25, 0.35]) {
         0 => Amount::Meters(pick(rng, meters)),
-        1 => Amount::Seconds(pick(rng, &[1.0, 2.0, 3.0, 4.0])),
+        1 => Amount::Seconds(pick(rng, &[1.0, 2.0, 3.0, 4.0, 5.0])),
         _ => Amount::Unspecified,
     }
 }

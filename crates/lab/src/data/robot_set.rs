@@ -255,7 +255,7 @@ mod tests {
                 StepMotion::Forward => forward > 0.1 && straight,
                 StepMotion::Backward => forward < -0.1 && straight,
                 StepMotion::SideStep { side } => sign(side) * left > 0.1 && straight,
-                StepMotion::Turn { side } => sign(side) * turn > 0.3 && in_place,
+                StepMotion::Turn { side } => sign(side) * turn > 0.2 && in_place,
                 StepMotion::TurnAround { side } => (sign(side) * turn - PI).abs() < 0.4 && in_place,
                 StepMotion::Spin { side } => sign(side) * turn > TAU - 0.6 && in_place,
                 // A half-circle arc ends beside its start, so only sideways progress is certain.
@@ -295,11 +295,13 @@ mod tests {
             .map(|word| {
                 let core = word.trim_end_matches([',', '.']);
                 let tail = &word[core.len()..];
+                // The mirror of any counter-clockwise word is "clockwise", whose own mirror is
+                // the first counter-clockwise word of the lexicon.
                 let swapped = match core {
                     "left" => "right",
                     "right" => "left",
                     "clockwise" => "counter-clockwise",
-                    "counter-clockwise" => "clockwise",
+                    "counter-clockwise" | "counterclockwise" | "anticlockwise" => "clockwise",
                     other => other,
                 };
                 format!("{swapped}{tail}")
@@ -316,9 +318,16 @@ mod tests {
             let (plain, mirror) = (&pair[0], &pair[1]);
             assert!(!plain.mirrored && mirror.mirrored);
             assert_eq!(plain.program.mirrored(), mirror.program);
+            let sense_free = |templates: &[String]| -> Vec<String> {
+                templates
+                    .iter()
+                    .filter(|t| !t.starts_with("dir.clockwise") && !t.starts_with("dir.counter"))
+                    .cloned()
+                    .collect()
+            };
             for (a, b) in plain.captions.iter().zip(&mirror.captions) {
                 assert_eq!(swap_sides(&a.text), b.text);
-                assert_eq!(a.templates, b.templates);
+                assert_eq!(sense_free(&a.templates), sense_free(&b.templates));
                 sided += usize::from(a.text != b.text);
             }
             for (a, b) in plain.velocities.iter().zip(&mirror.velocities) {
@@ -349,20 +358,16 @@ mod tests {
     }
 
     #[test]
-    fn gallop_goes_with_sentiment_words() {
-        let moods = [
-            "joyfully",
-            "happily",
-            "excitedly",
-            "gleefully",
-            "cheerfully",
-        ];
+    fn gallop_goes_with_excited_words_and_only_with_them() {
         for split in Split::ALL {
             for sample in generate_robot_samples(8, split, 120) {
                 for caption in &sample.captions {
-                    let has_mood = moods.iter().any(|m| caption.text.contains(m));
+                    let excited = caption
+                        .templates
+                        .iter()
+                        .any(|t| t.starts_with("mood.excited."));
                     assert_eq!(
-                        has_mood,
+                        excited,
                         sample.program.gait == Gait::Gallop,
                         "{}",
                         caption.text

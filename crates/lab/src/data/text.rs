@@ -91,6 +91,101 @@ pub(crate) fn third_person(phrase: &str) -> String {
     }
 }
 
+/// Present participle of a verb phrase's first word ("run forward" -> "running forward",
+/// "move back" -> "moving back", "pivot left" -> "pivoting left").
+pub(crate) fn gerund(phrase: &str) -> String {
+    let (verb, rest) = phrase.split_once(' ').unwrap_or((phrase, ""));
+    let is_vowel = |c: char| "aeiou".contains(c);
+    let chars: Vec<char> = verb.chars().collect();
+    let vowel_groups = chars
+        .iter()
+        .enumerate()
+        .filter(|&(i, &c)| is_vowel(c) && (i == 0 || !is_vowel(chars[i - 1])))
+        .count();
+    let ing = if let Some(stem) = verb.strip_suffix("ie") {
+        format!("{stem}ying")
+    } else if verb.ends_with('e') && !verb.ends_with("ee") && verb.len() > 2 {
+        format!("{}ing", &verb[..verb.len() - 1])
+    } else if let [.., a, b, c] = chars[..] {
+        // One-syllable words ending consonant-vowel-consonant double it: run -> running.
+        let doubles = vowel_groups == 1 && !is_vowel(a) && is_vowel(b) && !"aeiouwxy".contains(c);
+        if doubles {
+            format!("{verb}{c}ing")
+        } else {
+            format!("{verb}ing")
+        }
+    } else {
+        format!("{verb}ing")
+    };
+    if rest.is_empty() {
+        ing
+    } else {
+        format!("{ing} {rest}")
+    }
+}
+
+/// A number in words: whole numbers below 1,000 and halves ("two and a half"); `None`
+/// otherwise.
+pub(crate) fn number_words(value: f32) -> Option<String> {
+    let whole = value.floor();
+    let fraction = value - whole;
+    if !(0.0..1000.0).contains(&value) {
+        return None;
+    }
+    let half = (fraction - 0.5).abs() < 1e-3;
+    if fraction > 1e-3 && !half {
+        return None;
+    }
+    let whole = whole as u32;
+    if half {
+        return (whole > 0).then(|| format!("{} and a half", whole_words(whole)));
+    }
+    Some(whole_words(whole))
+}
+
+fn whole_words(n: u32) -> String {
+    const ONES: [&str; 20] = [
+        "zero",
+        "one",
+        "two",
+        "three",
+        "four",
+        "five",
+        "six",
+        "seven",
+        "eight",
+        "nine",
+        "ten",
+        "eleven",
+        "twelve",
+        "thirteen",
+        "fourteen",
+        "fifteen",
+        "sixteen",
+        "seventeen",
+        "eighteen",
+        "nineteen",
+    ];
+    const TENS: [&str; 10] = [
+        "", "", "twenty", "thirty", "forty", "fifty", "sixty", "seventy", "eighty", "ninety",
+    ];
+    match n {
+        0..=19 => ONES[n as usize].to_owned(),
+        20..=99 => match n % 10 {
+            0 => TENS[(n / 10) as usize].to_owned(),
+            ones => format!("{}-{}", TENS[(n / 10) as usize], ONES[ones as usize]),
+        },
+        _ => match n % 100 {
+            0 => format!("{} hundred", ONES[(n / 100) as usize]),
+            rest => format!(
+                "{} hundred and {}",
+                ONES[(n / 100) as usize],
+                whole_words(rest)
+            ),
+        },
+    }
+}
+
 /// "2", "1.5": whole numbers without a decimal point.
 pub(crate) fn number(value: f32) -> String {
     if (value - value.round()).abs() < 0.05 {
@@ -114,6 +209,40 @@ mod tests {
         assert_eq!(third_person("stay"), "stays");
         assert_eq!(third_person("hurry"), "hurries");
         assert_eq!(third_person("reach"), "reaches");
+    }
+
+    #[test]
+    fn participles_follow_english_spelling() {
+        assert_eq!(gerund("run forward"), "running forward");
+        assert_eq!(gerund("move back"), "moving back");
+        assert_eq!(gerund("pivot left"), "pivoting left");
+        assert_eq!(gerund("step"), "stepping");
+        assert_eq!(gerund("walk"), "walking");
+        assert_eq!(gerund("swivel"), "swiveling");
+        assert_eq!(gerund("stay put"), "staying put");
+        assert_eq!(gerund("freeze"), "freezing");
+        assert_eq!(gerund("flee"), "fleeing");
+        assert_eq!(gerund("tie"), "tying");
+        assert_eq!(gerund("go"), "going");
+        assert_eq!(gerund("sit down"), "sitting down");
+    }
+
+    #[test]
+    fn numbers_in_words() {
+        assert_eq!(number_words(2.0).as_deref(), Some("two"));
+        assert_eq!(number_words(1.5).as_deref(), Some("one and a half"));
+        assert_eq!(number_words(45.0).as_deref(), Some("forty-five"));
+        assert_eq!(number_words(90.0).as_deref(), Some("ninety"));
+        assert_eq!(
+            number_words(135.0).as_deref(),
+            Some("one hundred and thirty-five")
+        );
+        assert_eq!(
+            number_words(270.0).as_deref(),
+            Some("two hundred and seventy")
+        );
+        assert_eq!(number_words(0.5), None);
+        assert_eq!(number_words(1.25), None);
     }
 
     #[test]

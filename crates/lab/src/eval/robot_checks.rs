@@ -24,6 +24,13 @@
 //! | arc, circle | `side·dθ > A` and `s > L` (a full circle ends where it began, so its travel is the odometer's) |
 //! | stop | `hypot(dx, dy) <= `[`MAX_STOP_TRAVEL_M`] and `|dθ| <= `[`MAX_STOP_TURN_RAD`] |
 //!
+//! Where the command names an amount, the step must also come within
+//! [`AMOUNT_TOLERANCE`] (a third) of it: `side·dy` or `±dx` of the metres of a straight or
+//! sideways step, `side·dθ` of the degrees of a turn or an arc, of π for a turn around, of
+//! 2π·n for a spin of n turns, of 2π for a circle and, for a circle of radius `r`, the
+//! odometer of 2π·r. Durations are not judged (free timing lets a motion choose its own),
+//! and a step without an amount ("turn left") is judged on direction alone.
+//!
 //! A motion follows its program when every step passes.
 //!
 //! # Free timing
@@ -32,11 +39,12 @@
 //! in order with spans of its own choosing (on token boundaries; a stop at least half its
 //! requested time): a motion that walks faster and turns slower than the reference is still
 //! doing what the command says. Both rates are reported; the span-aligned one is the
-//! stricter. Amounts (metres, degrees) and paces
-//! are not checked: this measures direction, not accuracy. Real test trajectories pass
-//! (see the tests), so the reference value is 100 %.
+//! stricter. Paces are not checked. Real test trajectories pass (see the tests), so the
+//! reference value is 100 %.
 
 use serde::Serialize;
+
+use std::f64::consts::{PI, TAU};
 
 use crate::data::{Amount, FrameSpan, RobotProgram, Side, Step, StepMotion};
 use motionglot_core::motion::robot::{integrate, BodyVelocity, Pose2};
@@ -52,6 +60,9 @@ pub const MAX_IN_PLACE_TRAVEL_M: f64 = 0.5;
 /// Most displacement (m) and heading change (rad) while standing.
 pub const MAX_STOP_TRAVEL_M: f64 = 0.2;
 pub const MAX_STOP_TURN_RAD: f64 = 0.2;
+/// How far (as a share of the named amount) a step may miss a distance or angle the
+/// command names.
+pub const AMOUNT_TOLERANCE: f64 = 1.0 / 3.0;
 
 /// What one step of a motion did, in the body frame at the step's start.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -178,9 +189,9 @@ impl Trajectory {
         }
     }
 
-    fn passes(&self, motion: StepMotion, start: usize, end: usize) -> bool {
+    fn passes(&self, step: &Step, start: usize, end: usize) -> bool {
         let m = self.measure(start, end);
-        step_passes(motion, m.forward_m, m.left_m, m.turn_rad, m.odometer_m)
+        step_passes(step, m.forward_m, m.left_m, m.turn_rad, m.odometer_m)
     }
 }
 
@@ -215,7 +226,7 @@ pub fn check_program(
                 left_m: m.left_m,
                 turn_rad: m.turn_rad,
                 odometer_m: m.odometer_m,
-                passed: trajectory.passes(motion, start, end),
+                passed: trajectory.passes(step, start, end),
             }
         })
         .collect();
@@ -265,7 +276,7 @@ pub fn follows_in_some_timing(
         let mut next = vec![false; points.len()];
         for (a, &start) in points.iter().enumerate().filter(|(a, _)| reachable[*a]) {
             for (b, &end) in points.iter().enumerate().skip(a + 1) {
-                if !next[b] && end - start >= least && trajectory.passes(step.motion, start, end) {
+                if !next[b] && end - start >= least && trajectory.passes(step, start, end) {
                     next[b] = true;
                 }
             }
@@ -275,8 +286,60 @@ pub fn follows_in_some_timing(
     reachable[points.len() - 1]
 }
 
-/// The rule table of the module documentation. NaN measurements fail every comparison.
-pub fn step_passes(motion: StepMotion, dx: f64, dy: f64, turn: f64, odometer: f64) -> bool {
+/// The rule table and amount rule of the module documentation. NaN measurements fail every
+/// comparison.
+pub fn step_passes(step: &Step, dx: f64, dy: f64, turn: f64, odometer: f64) -> bool {
+    let side = side_sign(step.motion.side());
+    let direction = direction_passes(step.motion, dx, dy, turn, odometer);
+    let amounts_hit = named_amounts(step).into_iter().all(|(measure, target)| {
+        let done = match measure {
+            Measure::Forward => dx,
+            Measure::Backward => -dx,
+            Measure::Sideways => side * dy,
+            Measure::Turn => side * turn,
+            Measure::Odometer => odometer,
+        };
+        (done - target).abs() <= AMOUNT_TOLERANCE * target
+    });
+    direction && amounts_hit
+}
+
+/// What a named amount is measured on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Measure {
+    Forward,
+    Backward,
+    Sideways,
+    /// Heading change towards the step's side.
+    Turn,
+    Odometer,
+}
+
+/// The amounts a step's command names, as (measure, target in metres or radians).
+fn named_amounts(step: &Step) -> Vec<(Measure, f64)> {
+    let degrees = |d: f32| f64::from(d).to_radians();
+    match (step.motion, step.amount) {
+        (StepMotion::Forward, Amount::Meters(m)) => vec![(Measure::Forward, f64::from(m))],
+        (StepMotion::Backward, Amount::Meters(m)) => vec![(Measure::Backward, f64::from(m))],
+        (StepMotion::SideStep { .. }, Amount::Meters(m)) => {
+            vec![(Measure::Sideways, f64::from(m))]
+        }
+        (StepMotion::Turn { .. } | StepMotion::Arc { .. }, Amount::Degrees(d)) => {
+            vec![(Measure::Turn, degrees(d))]
+        }
+        (StepMotion::TurnAround { .. }, _) => vec![(Measure::Turn, PI)],
+        (StepMotion::Spin { .. }, Amount::Turns(n)) => vec![(Measure::Turn, TAU * f64::from(n))],
+        (StepMotion::Circle { .. }, Amount::Radius(r)) => vec![
+            (Measure::Turn, TAU),
+            (Measure::Odometer, TAU * f64::from(r)),
+        ],
+        (StepMotion::Circle { .. }, _) => vec![(Measure::Turn, TAU)],
+        _ => Vec::new(),
+    }
+}
+
+/// The direction rule table of the module documentation.
+fn direction_passes(motion: StepMotion, dx: f64, dy: f64, turn: f64, odometer: f64) -> bool {
     let side = side_sign(motion.side());
     let straight = |along: f64, across: f64, sign: f64| {
         sign * along > MIN_TRAVEL_M
@@ -493,6 +556,111 @@ mod tests {
         // 2 s asked: a 1.2 s stop counts, a 0.4 s pause does not.
         assert!(follows_in_some_timing(&program, &with_pause(24), 20.0, 4));
         assert!(!follows_in_some_timing(&program, &with_pause(8), 20.0, 4));
+    }
+
+    fn judged(motion: StepMotion, amount: Amount, velocities: &[BodyVelocity]) -> bool {
+        let program = RobotProgram {
+            steps: vec![Step {
+                motion,
+                amount,
+                pace: Pace::Normal,
+            }],
+            gait: Gait::Trot,
+        };
+        let spans = [FrameSpan {
+            start: 0,
+            end: velocities.len(),
+        }];
+        let spanned = check_program(&program, &spans, velocities.len(), velocities, 20.0).follows;
+        assert_eq!(
+            spanned,
+            follows_in_some_timing(&program, velocities, 20.0, 4)
+        );
+        spanned
+    }
+
+    #[test]
+    fn named_distances_must_come_within_a_third() {
+        // 40 frames at 1 m/s: 2 m.
+        let walk = frames(40, BodyVelocity::new(1.0, 0.0, 0.0));
+        let forward = |m| judged(StepMotion::Forward, Amount::Meters(m), &walk);
+        assert!(forward(2.0) && forward(1.6) && forward(2.9));
+        assert!(!forward(1.4) && !forward(3.1) && !forward(0.5));
+        // Without an amount any forward progress does.
+        assert!(judged(StepMotion::Forward, Amount::Unspecified, &walk[..4]));
+        let strafe = frames(20, BodyVelocity::new(0.0, -0.5, 0.0));
+        let side = |m| {
+            judged(
+                StepMotion::SideStep { side: Side::Right },
+                Amount::Meters(m),
+                &strafe,
+            )
+        };
+        assert!(side(0.5) && !side(1.0));
+        let back = frames(20, BodyVelocity::new(-1.0, 0.0, 0.0));
+        assert!(judged(StepMotion::Backward, Amount::Meters(1.0), &back));
+        assert!(!judged(StepMotion::Backward, Amount::Meters(2.0), &back));
+    }
+
+    #[test]
+    fn named_angles_must_come_within_a_third() {
+        let yaw = |radians: f32| frames(20, BodyVelocity::new(0.0, 0.0, radians));
+        let left = |degrees: f32, turned: f32| {
+            judged(
+                StepMotion::Turn { side: Side::Left },
+                Amount::Degrees(degrees),
+                &yaw(turned.to_radians()),
+            )
+        };
+        assert!(left(90.0, 90.0) && left(90.0, 70.0) && !left(90.0, 50.0) && !left(90.0, 130.0));
+        assert!(!left(90.0, -90.0));
+        // "Turn around" names half a turn: 6 degrees no longer pass, 170 do.
+        let around = |turned: f32| {
+            judged(
+                StepMotion::TurnAround { side: Side::Left },
+                Amount::Unspecified,
+                &yaw(turned.to_radians()),
+            )
+        };
+        assert!(!around(6.0) && around(170.0) && !around(250.0));
+        // A turn without an amount is judged on its direction.
+        assert!(judged(
+            StepMotion::Turn { side: Side::Left },
+            Amount::Unspecified,
+            &yaw(20f32.to_radians())
+        ));
+        let spin = |n, turned: f32| {
+            judged(
+                StepMotion::Spin { side: Side::Right },
+                Amount::Turns(n),
+                &yaw(-turned.to_radians()),
+            )
+        };
+        assert!(spin(2, 700.0) && !spin(2, 360.0) && spin(1, 360.0));
+    }
+
+    #[test]
+    fn a_circle_of_a_named_radius_must_travel_its_circumference() {
+        // A full circle in 4 s at 0.8 m/s: radius 0.51 m.
+        let circle = frames(80, BodyVelocity::new(0.8, 0.0, std::f32::consts::TAU / 4.0));
+        let radius = |r| {
+            judged(
+                StepMotion::Circle { side: Side::Left },
+                Amount::Radius(r),
+                &circle,
+            )
+        };
+        assert!(radius(0.5) && !radius(1.5));
+        assert!(judged(
+            StepMotion::Circle { side: Side::Left },
+            Amount::Unspecified,
+            &circle
+        ));
+        assert!(!judged(
+            StepMotion::Circle { side: Side::Left },
+            Amount::Unspecified,
+            &circle[..40]
+        ));
     }
 
     #[test]

@@ -1,0 +1,294 @@
+#!/usr/bin/env python3
+"""Derives the lexicon tables of the synthetic dataset from WordNet 3.0 and VADER.
+
+    python3 scripts/lexicon/derive.py WORDNET_DIR VADER_LEXICON OUT_DIR
+
+WORDNET_DIR holds WordNet's index.* and data.* files (Debian/Ubuntu: `apt-get install
+wordnet-base`, /usr/share/wordnet). VADER_LEXICON is vader_lexicon.txt of the vaderSentiment
+package (`pip install vaderSentiment`). OUT_DIR receives words.tsv and sentiment.tsv (see
+crates/lab/data/lexicon/README.md). The output depends only on the inputs: rerunning it on
+the same releases gives the same bytes.
+
+Words are taken from hand-chosen seed synsets (named like NLTK: lemma.pos.NN = the NN-th
+sense of lemma in WordNet's index), never from a lemma's every sense, so that junk senses
+(`strafe` = attack from the air, `sidestep` = evade) stay out. A few words a robot operator
+says but WordNet does not have in the fitting sense are added by hand and marked `manual`.
+"""
+
+import hashlib
+import re
+import sys
+from pathlib import Path
+
+POS_FILES = {"v": "verb", "r": "adv", "a": "adj"}
+
+# group -> (seed synsets, words dropped from them, words added by hand)
+WORD_GROUPS = {
+    # Locomotion verbs usable with any direction word ("walk backward", "move sideways").
+    "verb.move": (["walk.v.01", "move.v.01", "step.v.01"], ["locomote"], []),
+    # Verbs that already say "onward" and only take forward directions.
+    "verb.advance": (
+        ["advance.v.01", "proceed.v.02", "head.v.01", "stride.v.01", "march.v.03"],
+        ["progress", "pass_on", "move_on", "march_on", "go_on", "go_forward"],
+        [],
+    ),
+    # Fast locomotion: the verb itself says the pace is fast. Gait verbs (trot, gallop) are
+    # left out: the gait token follows sentiment words, as in the paper.
+    "verb.run": (
+        ["run.v.01", "jog.v.03", "sprint.v.01", "dash.v.01", "hurry.v.02", "rush.v.01"],
+        ["scoot", "scud", "flash", "shoot", "look_sharp", "festinate", "hotfoot", "hie",
+         "speed", "pelt_along", "rush_along", "cannonball_along", "bucket_along",
+         "belt_along", "step_on_it"],
+        [],
+    ),
+    # Slow locomotion: the verb itself says the pace is slow.
+    "verb.slow": (
+        ["stroll.v.01", "amble.v.01", "inch.v.01", "tiptoe.v.01"],
+        ["mosey", "edge", "tip", "tippytoe"],
+        [],
+    ),
+    # Moving backward without a direction word ("back up", "retreat").
+    "verb.retreat": (
+        ["back_up.v.02", "retreat.v.01"],
+        ["back_down", "pull_away", "recede", "retire"],
+        ["reverse"],
+    ),
+    # Moving sideways without a direction word; WordNet's senses of these are others.
+    "verb.sidestep": (["shift.v.02", "slide.v.03"], ["dislodge", "reposition"],
+                      ["sidestep", "side-step", "strafe"]),
+    "verb.turn": (
+        ["turn.v.01", "rotate.v.01", "pivot.v.01", "wheel.v.01", "swing.v.03"],
+        ["revolve", "go_around"],
+        [],
+    ),
+    "verb.spin": (["spin.v.01", "twirl.v.01", "pirouette.v.01"],
+                  ["reel", "gyrate", "swirl", "twiddle"], []),
+    "verb.arc": (["swerve.v.01", "curve.v.04"], ["sheer", "trend", "slue", "slew", "cut",
+                                                  "crook"], []),
+    "verb.circle": (["circle.v.02", "loop.v.01"], ["circulate"], []),
+    "verb.stop": (
+        ["stop.v.01", "freeze.v.01", "pause.v.02", "wait.v.01", "stay.v.02"],
+        ["intermit", "break", "stick", "stick_around", "stay"],
+        ["stand still", "hold still"],
+    ),
+    # Human actions.
+    "verb.jump": (["jump.v.01", "hop.v.01"], ["hop-skip"], []),
+    "verb.squat": (["squat.v.01", "duck.v.01"], ["scrunch", "scrunch_up", "hunker"], []),
+    "verb.raise": (["raise.v.02"], ["elevate", "get_up", "bring_up"], []),
+    "verb.kick": (["kick.v.04"], [], []),
+    "verb.clap": (["clap.v.03", "clap.v.04"], ["spat", "acclaim"], []),
+    "verb.bow": (["bow.v.01", "bow.v.03"], [], []),
+    "verb.stretch": (["stretch.v.02"], [], []),
+    "verb.sit": (["sit.v.03"], [], []),
+    # Manner and degree adverbs.
+    "adv.slow": (["slowly.r.01", "gently.r.01", "leisurely.r.01", "cautiously.r.01"],
+                 ["easy", "tardily", "at_leisure", "slow"], []),
+    "adv.fast": (["quickly.r.01", "fast.r.01", "briskly.r.01", "swiftly.r.01",
+                  "hurriedly.r.01"],
+                 ["chop-chop", "apace", "fleetly", "in_haste"], []),
+    # Degree adverbs of small turns ("turn slightly left"); "a little" and "a bit" are amount
+    # phrases of the grammar instead.
+    "adv.slight": (["slightly.r.01"], ["more_or_less"], []),
+    # Directions.
+    "dir.forward": (["forward.r.01", "forward.r.04"],
+                    ["frontward", "frontwards", "forrad", "forrard", "forrader"], []),
+    "dir.backward": (["backward.r.01"], [], []),
+    "dir.sideways": (["sideways.r.03"], ["sideway"], []),
+    "dir.clockwise": (["clockwise.r.01"], [], []),
+    "dir.counterclockwise": (["counterclockwise.r.01"], [], ["counter-clockwise"]),
+}
+
+# Sentiment classes: seed synsets whose words (and, for adjectives, the satellites similar to
+# them; for adverbs, those derived from such adjectives) are candidates, the VADER mean
+# valence a candidate needs (None: any, calm words are mildly positive in VADER), and the
+# candidates dropped by hand (another sense dominates: "bright", "dead", "cool").
+SENTIMENT_CLASSES = {
+    # Selects the bounding (gallop) gait.
+    "excited": (
+        ["happy.a.01", "joyful.a.01", "joyous.a.01", "cheerful.a.01", "excited.a.01",
+         "elated.a.01", "enthusiastic.a.01", "merry.a.01", "glad.a.01", "playful.a.01",
+         "energetic.a.01", "lively.a.01",
+         "happily.r.01", "joyfully.r.01", "cheerfully.r.01", "excitedly.r.01",
+         "enthusiastically.r.01", "eagerly.r.01", "playfully.r.01", "energetically.r.01",
+         "exuberantly.r.01", "ecstatically.r.01", "jubilantly.r.01", "gleefully.r.01"],
+        1.5,
+        ["prosperous", "bright", "sunny", "blessed", "alive", "beatific", "ardent",
+         "smartly"],
+    ),
+    # Moods that keep the trot gait.
+    "negative": (
+        ["sad.a.01", "unhappy.a.01", "sorrowful.a.01", "angry.a.01", "afraid.a.01",
+         "tired.a.01", "bored.a.01", "depressed.a.01", "gloomy.a.01",
+         "sadly.r.01", "sorrowfully.r.01", "angrily.r.01", "wearily.r.01", "gloomily.r.01",
+         "miserably.r.01", "fearfully.r.01", "glumly.r.01", "dejectedly.r.01"],
+        -1.0,
+        ["dead", "low", "sore", "worn", "ill", "tragic", "tragical", "heartbreaking",
+         "grievous", "suffering", "tortured", "numb", "tragically"],
+    ),
+    "calm": (
+        ["calm.a.01", "relaxed.a.01", "peaceful.a.01", "placid.a.01", "composed.a.01",
+         "calmly.r.01", "peacefully.r.01", "quietly.r.03", "serenely.r.01", "patiently.r.01",
+         "placidly.r.01", "tranquilly.r.01"],
+        None,
+        ["cool"],
+    ),
+}
+
+# A quarter of the lemmas are test-only: those whose SHA-1 begins with a byte divisible by 4.
+# The rule depends on the word alone, so a test-only word is test-only in every group and
+# in the robot and human captions alike. The first word of every group (its head: walk,
+# turn, forward, ...) and the first word of its first seed always stay in training.
+HELD_OUT_MODULUS = 4
+
+
+def held_out(word, heads):
+    return word not in heads and hashlib.sha1(word.encode()).digest()[0] % HELD_OUT_MODULUS == 0
+
+
+class WordNet:
+    def __init__(self, root):
+        self.root = Path(root)
+        self.index = {pos: self._index(name) for pos, name in POS_FILES.items()}
+        self.data = {pos: (self.root / f"data.{name}").read_bytes()
+                     for pos, name in POS_FILES.items()}
+
+    def _index(self, name):
+        senses = {}
+        for line in (self.root / f"index.{name}").read_text().splitlines():
+            if line.startswith(" "):
+                continue
+            fields = line.split()
+            pointer_count = int(fields[3])
+            offsets = fields[4 + pointer_count + 2:]
+            senses[fields[0]] = offsets
+        return senses
+
+    def synset(self, pos, offset):
+        data = self.data[pos]
+        start = int(offset)
+        line = data[start:data.index(b"\n", start)].decode()
+        head, gloss = line.split(" | ", 1)
+        fields = head.split()
+        word_count = int(fields[3], 16)
+        words = [re.sub(r"\(.*\)$", "", fields[4 + 2 * i]) for i in range(word_count)]
+        at = 4 + 2 * word_count
+        pointers = []
+        for i in range(int(fields[at])):
+            symbol, target, target_pos = fields[at + 1 + 4 * i: at + 4 + 4 * i]
+            pointers.append((symbol, target, "a" if target_pos == "s" else target_pos))
+        return words, pointers, gloss
+
+    def seed(self, name):
+        lemma, pos, sense = name.rsplit(".", 2)
+        offsets = self.index[pos].get(lemma, [])
+        if int(sense) > len(offsets):
+            raise SystemExit(f"no sense {name}")
+        return pos, offsets[int(sense) - 1]
+
+
+def phrase(word):
+    return word.replace("_", " ")
+
+
+def word_groups(wordnet):
+    rows = []
+    for group, (seeds, dropped, manual) in WORD_GROUPS.items():
+        # Hand-added words first: where a group has them, WordNet lacks its usual word.
+        seen = [(word, "manual") for word in manual]
+        for name in seeds:
+            pos, offset = wordnet.seed(name)
+            words, _, gloss = wordnet.synset(pos, offset)
+            print(f"{group:18} {name:22} {words} | {gloss[:60]}", file=sys.stderr)
+            for word in words:
+                if word not in dropped and word not in [w for w, _ in seen]:
+                    seen.append((word, name))
+        rows.extend((group, phrase(word), source) for word, source in seen)
+    return rows
+
+
+def sentiment_words(wordnet, vader):
+    rows = []
+    taken = set()
+    for mood, (seeds, least, dropped) in SENTIMENT_CLASSES.items():
+        adjective_synsets, adverbs = set(), set()
+        for name in seeds:
+            pos, offset = wordnet.seed(name)
+            words, pointers, _ = wordnet.synset(pos, offset)
+            if pos == "r":
+                adverbs.update(words)
+                continue
+            adjective_synsets.add(offset)
+            adjective_synsets.update(
+                target for symbol, target, target_pos in pointers
+                if symbol == "&" and target_pos == "a"
+            )
+        adjectives = {w for offset in adjective_synsets for w in wordnet.synset("a", offset)[0]}
+        adverbs.update(derived_adverbs(wordnet, adjective_synsets))
+        for part, words in (("adj", adjectives), ("adv", adverbs)):
+            for word in sorted(words):
+                score = vader.get(word)
+                # VADER's lexicon doubles as a list of common words: rarer ones stay out.
+                if score is None or word in dropped or word in taken:
+                    continue
+                if not re.fullmatch(r"[a-z]+", word) or not valence_fits(score, least):
+                    continue
+                taken.add(word)
+                rows.append((word, part, mood, f"{score:.1f}"))
+    return rows
+
+
+def valence_fits(score, least):
+    if least is None:
+        return True
+    return score >= least if least > 0 else score <= least
+
+
+def derived_adverbs(wordnet, adjective_synsets):
+    """Adverbs WordNet derives (pertainym pointer) from one of the given adjective synsets."""
+    found = set()
+    for line in wordnet.data["r"].decode().splitlines():
+        if line.startswith(" "):
+            continue
+        words, pointers, _ = wordnet.synset("r", line.split(" ", 1)[0])
+        if any(symbol == "\\" and target_pos == "a" and target in adjective_synsets
+               for symbol, target, target_pos in pointers):
+            found.update(words)
+    return found
+
+
+def load_vader(path):
+    scores = {}
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        fields = line.split("\t")
+        if len(fields) >= 2:
+            scores[fields[0]] = float(fields[1])
+    return scores
+
+
+def main():
+    if len(sys.argv) != 4:
+        raise SystemExit(__doc__)
+    wordnet = WordNet(sys.argv[1])
+    vader = load_vader(sys.argv[2])
+    out = Path(sys.argv[3])
+    out.mkdir(parents=True, exist_ok=True)
+    words = word_groups(wordnet)
+    heads = {next(w for g, w, _ in words if g == group) for group in WORD_GROUPS}
+    heads.update(phrase(wordnet.synset(*wordnet.seed(seeds[0]))[0][0])
+                 for seeds, _, _ in WORD_GROUPS.values())
+    lines = ["id\tgroup\tword\tsplit\tsource"]
+    for group, word, source in words:
+        split = "test" if held_out(word, heads) else "train"
+        lines.append(f"{group}.{word.replace(' ', '_')}\t{group}\t{word}\t{split}\t{source}")
+    (out / "words.tsv").write_text("\n".join(lines) + "\n")
+    moods = sentiment_words(wordnet, vader)
+    lines = ["id\tword\tpos\tmood\tvader\tsplit"]
+    for word, part, mood, score in moods:
+        split = "test" if held_out(word, {"happily", "calmly", "sadly"}) else "train"
+        lines.append(f"mood.{mood}.{word}\t{word}\t{part}\t{mood}\t{score}\t{split}")
+    (out / "sentiment.tsv").write_text("\n".join(lines) + "\n")
+    print(f"{len(words)} words, {len(moods)} sentiment words", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
