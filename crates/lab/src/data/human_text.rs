@@ -2,8 +2,9 @@
 //! with their right hand, then walks forward.").
 
 use super::human_actions::{Action, ActionKind};
+use super::lexicon;
 use super::rng::{below, SampleRng};
-use super::text::{choose, entry, held, held_out_ids, seen, Slot, Variant};
+use super::text::{choose, entry, held, held_out_ids, seen, third_person, Slot, Variant};
 use super::{Caption, Pace, Side};
 
 const SUBJECTS: [Variant; 6] = [
@@ -23,23 +24,29 @@ const JOINERS: [Variant; 5] = [
     held("join.and_afterwards", "{a} and afterwards {b}"),
 ];
 
-const WALK: [Variant; 5] = [
+const WALK: [Variant; 6] = [
     seen("walk.forward", "walks forward{pace}"),
     seen("walk.straight_ahead", "walks straight ahead{pace}"),
     seen("walk.few_steps", "takes a few steps forward{pace}"),
     seen("walk.ahead", "walks ahead{pace}"),
+    seen("walk.verb", "{verb} forward{pace}"),
     held("walk.heads_forward", "heads forward on foot{pace}"),
 ];
 
-const WALK_BACKWARD: [Variant; 5] = [
+const WALK_BACKWARD: [Variant; 6] = [
     seen("walk_backward.backward", "walks backward{pace}"),
     seen("walk_backward.backwards", "walks backwards{pace}"),
     seen("walk_backward.steps", "steps backward{pace}"),
     seen("walk_backward.moves", "moves backwards{pace}"),
+    seen("walk_backward.verb", "{verb}{pace}"),
     held("walk_backward.backs_away", "backs away{pace}"),
 ];
 
-const WALK_CIRCLE: [Variant; 5] = [
+const WALK_CIRCLE: [Variant; 6] = [
+    seen(
+        "walk_circle.verb",
+        "{verb} around in a circle to the {side}",
+    ),
     seen("walk_circle.to_side", "walks in a circle to the {side}"),
     seen("walk_circle.clock", "walks around in a {clock} circle"),
     seen(
@@ -53,22 +60,24 @@ const WALK_CIRCLE: [Variant; 5] = [
     ),
 ];
 
-const RUN: [Variant; 5] = [
+const RUN: [Variant; 6] = [
     seen("run.forward", "runs forward{pace}"),
     seen("run.straight_ahead", "runs straight ahead{pace}"),
     seen("run.breaks_into", "breaks into a run{pace}"),
     seen("run.short_distance", "runs a short distance forward{pace}"),
+    seen("run.verb", "{verb} forward{pace}"),
     held("run.dashes", "dashes forward{pace}"),
 ];
 
-const JUMP: [Variant; 4] = [
+const JUMP: [Variant; 5] = [
     seen("jump.jumps", "jumps{place}{count}"),
     seen("jump.hops", "hops{place}{count}"),
     seen("jump.leaps", "leaps{place}{count}"),
+    seen("jump.verb", "{verb}{place}{count}"),
     held("jump.takes_a_leap", "takes a leap{place}{count}"),
 ];
 
-const WAVE: [Variant; 5] = [
+const WAVE: [Variant; 6] = [
     seen("wave.with_hand", "waves with their {side} hand"),
     seen(
         "wave.raises_and_waves",
@@ -76,10 +85,11 @@ const WAVE: [Variant; 5] = [
     ),
     seen("wave.hello", "waves hello with the {side} hand"),
     seen("wave.lifts_arm", "lifts the {side} arm and waves it"),
+    seen("wave.verb", "{verb} their {side} hand in greeting"),
     held("wave.gives_a_wave", "gives a wave with the {side} hand"),
 ];
 
-const RAISE_ARMS: [Variant; 5] = [
+const RAISE_ARMS: [Variant; 6] = [
     seen("raise_arms.above_head", "raises both arms above their head"),
     seen(
         "raise_arms.lifts_and_lowers",
@@ -87,34 +97,38 @@ const RAISE_ARMS: [Variant; 5] = [
     ),
     seen("raise_arms.hands_up", "puts both hands up in the air"),
     seen("raise_arms.over_head", "raises their arms over their head"),
+    seen("raise_arms.verb", "{verb} both arms over their head"),
     held("raise_arms.sky", "reaches both arms toward the sky"),
 ];
 
-const CLAP: [Variant; 5] = [
+const CLAP: [Variant; 6] = [
     seen("clap.hands", "claps their hands"),
     seen("clap.several_times", "claps several times"),
     seen("clap.in_front", "claps their hands in front of their chest"),
     seen("clap.applauds", "applauds"),
+    seen("clap.verb", "{verb} with both hands"),
     held("clap.together", "brings their hands together repeatedly"),
 ];
 
-const SQUAT: [Variant; 5] = [
+const SQUAT: [Variant; 6] = [
     seen("squat.squats_down", "squats down{count}"),
     seen("squat.does_a_squat", "does a squat{count}"),
     seen("squat.bends_knees", "bends their knees and squats{count}"),
     seen("squat.crouches", "crouches down and stands back up{count}"),
+    seen("squat.verb", "{verb} and rises again{count}"),
     held("squat.lowers", "lowers into a squat{count}"),
 ];
 
-const KICK: [Variant; 5] = [
+const KICK: [Variant; 6] = [
     seen("kick.with_leg", "kicks with their {side} leg"),
     seen("kick.forward_foot", "kicks forward with the {side} foot"),
     seen("kick.does_a_kick", "does a kick with the {side} leg"),
     seen("kick.swings_leg", "swings the {side} leg forward in a kick"),
+    seen("kick.verb", "{verb} out with the {side} leg"),
     held("kick.delivers", "delivers a kick with the {side} foot"),
 ];
 
-const TURN_AROUND: [Variant; 5] = [
+const TURN_AROUND: [Variant; 6] = [
     seen("turn_around.to_side", "turns around to the {side}"),
     seen(
         "turn_around.shoulder",
@@ -125,10 +139,11 @@ const TURN_AROUND: [Variant; 5] = [
         "turn_around.face_back",
         "turns to the {side} to face the other way",
     ),
+    seen("turn_around.verb", "{verb} around to the {side}"),
     held("turn_around.about_face", "does an about-face to the {side}"),
 ];
 
-const BOW: [Variant; 5] = [
+const BOW: [Variant; 6] = [
     seen("bow.bows", "bows"),
     seen("bow.takes_a_bow", "takes a bow"),
     seen("bow.at_the_waist", "bows forward at the waist"),
@@ -136,18 +151,20 @@ const BOW: [Variant; 5] = [
         "bow.bends_and_straightens",
         "bends forward in a bow and straightens up",
     ),
+    seen("bow.verb", "{verb} forward from the waist"),
     held("bow.politely", "bows politely"),
 ];
 
-const SIT_DOWN: [Variant; 5] = [
+const SIT_DOWN: [Variant; 6] = [
     seen("sit_down.sits", "sits down{rise}"),
     seen("sit_down.on_a_chair", "sits down on a chair{rise}"),
     seen("sit_down.takes_a_seat", "takes a seat{rise}"),
     seen("sit_down.lowers", "lowers themselves into a seat{rise}"),
+    seen("sit_down.verb", "{verb}{rise}"),
     held("sit_down.settles", "settles into a chair{rise}"),
 ];
 
-const STRETCH: [Variant; 5] = [
+const STRETCH: [Variant; 6] = [
     seen(
         "stretch.above_head",
         "stretches their arms above their head",
@@ -164,6 +181,7 @@ const STRETCH: [Variant; 5] = [
         "stretch.side_stretch",
         "does a side stretch with arms overhead",
     ),
+    seen("stretch.verb", "{verb} both arms upward"),
     held("stretch.upper_body", "stretches out their upper body"),
 ];
 
@@ -199,7 +217,9 @@ const NOTHING: [Variant; 1] = [seen("none", "")];
 pub fn held_out_templates() -> Vec<&'static str> {
     let mut tables: Vec<&[Variant]> = vec![&JOINERS];
     tables.extend(ActionKind::ALL.map(phrases));
-    held_out_ids(&tables)
+    let mut ids = held_out_ids(&tables);
+    ids.extend(lexicon::held_out_ids());
+    ids
 }
 
 pub(crate) fn phrases(kind: ActionKind) -> &'static [Variant] {
@@ -219,6 +239,38 @@ pub(crate) fn phrases(kind: ActionKind) -> &'static [Variant] {
         ActionKind::SitDown => &SIT_DOWN,
         ActionKind::Stretch => &STRETCH,
     }
+}
+
+/// The lexicon verbs of an action's verb-led phrase (`{verb}`), in the third person.
+fn verb_group(kind: ActionKind) -> &'static str {
+    match kind {
+        ActionKind::Walk | ActionKind::WalkCircle => "verb.move",
+        ActionKind::WalkBackward => "verb.retreat",
+        ActionKind::Run => "verb.run",
+        ActionKind::Jump => "verb.jump",
+        ActionKind::Wave | ActionKind::RaiseArms => "verb.raise",
+        ActionKind::Clap => "verb.clap",
+        ActionKind::Squat => "verb.squat",
+        ActionKind::Kick => "verb.kick",
+        ActionKind::TurnAround => "verb.turn",
+        ActionKind::Bow => "verb.bow",
+        ActionKind::SitDown => "verb.sit",
+        ActionKind::Stretch => "verb.stretch",
+    }
+}
+
+/// The verbs that fit an action's verb-led phrase: those that do not repeat its words
+/// ("turn around around").
+fn verbs(kind: ActionKind) -> Vec<Variant> {
+    let phrase = phrases(kind)
+        .iter()
+        .find(|v| v.text.starts_with("{verb}"))
+        .map_or("", |v| v.text);
+    lexicon::words(verb_group(kind))
+        .iter()
+        .filter(|v| !v.text.split(' ').skip(1).any(|word| phrase.contains(word)))
+        .copied()
+        .collect()
 }
 
 /// The modifier tables of an action, in slot order.
@@ -260,7 +312,8 @@ const PLACEHOLDERS: [&str; 4] = ["{pace}", "{count}", "{place}", "{rise}"];
 pub(crate) struct CaptionPlan {
     subject: usize,
     joiner: usize,
-    actions: Vec<[usize; 5]>,
+    /// Per action: phrase, pace, count, place, rise, verb.
+    actions: Vec<[usize; 6]>,
 }
 
 /// Plans a caption of one or two actions. `novel` forces a test-only phrasing into one
@@ -293,6 +346,7 @@ pub(crate) fn plan_caption(
                 choose(rng, count, slot),
                 choose(rng, place, slot),
                 choose(rng, rise, slot),
+                choose(rng, &verbs(action.kind()), slot),
             ]
         })
         .collect();
@@ -305,7 +359,7 @@ pub(crate) fn plan_caption(
 
 pub(crate) fn render_caption(actions: &[Action], plan: &CaptionPlan) -> Caption {
     let mut used = Vec::new();
-    let mut take = |table: &'static [Variant], index: usize| -> &'static str {
+    let mut take = |table: &[Variant], index: usize| -> &'static str {
         entry(table, index).map_or("", |v| {
             used.push(v.id);
             v.text
@@ -318,8 +372,14 @@ pub(crate) fn render_caption(actions: &[Action], plan: &CaptionPlan) -> Caption 
         .map(|(i, action)| {
             let choice = plan.actions.get(i).copied().unwrap_or_default();
             let mut clause = take(phrases(action.kind()), choice[0]).to_owned();
-            for ((placeholder, table), pick) in
-                PLACEHOLDERS.iter().zip(modifiers(action)).zip(&choice[1..])
+            if clause.contains("{verb}") {
+                let verb = take(&verbs(action.kind()), choice[5]);
+                clause = clause.replace("{verb}", &third_person(verb));
+            }
+            for ((placeholder, table), pick) in PLACEHOLDERS
+                .iter()
+                .zip(modifiers(action))
+                .zip(&choice[1..5])
             {
                 clause = clause.replace(placeholder, take(table, *pick));
             }
@@ -375,7 +435,7 @@ mod tests {
         let plan = CaptionPlan {
             subject: 0,
             joiner: 0,
-            actions: vec![[0; 5]; 2],
+            actions: vec![[0; 6]; 2],
         };
         assert_eq!(
             render_caption(&actions, &plan).text,
@@ -388,7 +448,7 @@ mod tests {
         let plan = CaptionPlan {
             subject: 1,
             joiner: 0,
-            actions: vec![[1, 0, 1, 1, 0]],
+            actions: vec![[1, 0, 1, 1, 0, 0]],
         };
         assert_eq!(
             render_caption(&jump, &plan).text,

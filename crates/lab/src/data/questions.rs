@@ -33,7 +33,7 @@ pub struct QuestionSample {
     pub features: Vec<f32>,
 }
 
-const FRAMES: [Variant; 6] = [
+const FRAMES: [Variant; 14] = [
     seen("question.how_would", "How would someone {s}?"),
     seen("question.what_would", "What would a person do to {s}?"),
     seen("question.show_me", "Show me how a person might {s}."),
@@ -42,7 +42,24 @@ const FRAMES: [Variant; 6] = [
         "What movement would someone make to {s}?",
     ),
     seen("question.how_might", "How might somebody {s}?"),
+    seen("question.how_do_you", "How do you {s}?"),
+    seen("question.best_way", "What is the best way to {s}?"),
+    seen("question.demonstrate", "Demonstrate how to {s}."),
+    seen(
+        "question.if_wanted",
+        "If someone wanted to {s}, how would they move?",
+    ),
+    seen(
+        "question.could_you_show",
+        "Could you show how someone would {s}?",
+    ),
+    seen(
+        "question.imagine",
+        "Imagine a person has to {s}. What do they do?",
+    ),
     held("question.what_does", "What does a person do to {s}?"),
+    held("question.act_out", "Act out how somebody would {s}."),
+    held("question.what_motion", "Which motion helps a person {s}?"),
 ];
 
 const WALK: [Variant; 6] = [

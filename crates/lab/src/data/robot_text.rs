@@ -483,7 +483,10 @@ const TURN_DEGREES: [AmountPhrase; 11] = [
     amount(seen("amount.degrees_words", " {w} degrees"), in_words),
     amount(seen("amount.by_degrees_words", " by {w} degrees"), in_words),
     amount(seen("amount.quarter_turn", " a quarter turn"), right_angle),
-    amount(seen("amount.quarter_of_a_turn", " a quarter of a turn"), right_angle),
+    amount(
+        seen("amount.quarter_of_a_turn", " a quarter of a turn"),
+        right_angle,
+    ),
     amount(seen("amount.half_turn", " half a turn"), half_turn),
     amount(
         seen("amount.three_quarters", " three quarters of a turn"),

@@ -12,7 +12,13 @@
 //! - human: the ordered action compositions of [`HELD_OUT_HUMAN_PAIRS`], and the test-only
 //!   phrasings of [`super::human_text::held_out_templates`];
 //! - questions: the test-only situations and question frames of
-//!   [`super::questions::held_out_templates`].
+//!   [`super::questions::held_out_templates`];
+//! - words: a quarter of the WordNet and VADER lexicon (verbs, adverbs, directions, mood
+//!   words; `split = test` in `crates/lab/data/lexicon/*.tsv`, chosen by a hash of the word
+//!   so that a word is test-only in every group and set). Training and validation texts
+//!   never use them; test texts may, and the held-out-phrasing half of the test split forces
+//!   one into (or another test-only phrasing onto) the first caption. They are listed with
+//!   the phrasings above and in `summary.json` under `held_out.lexicon_words`.
 //!
 //! Half of the test samples of each set carry a held-out combination, the other half a
 //! held-out phrasing (first caption) on a combination seen in training; each sample lists

@@ -32,6 +32,9 @@ pub struct SplitSummary {
     /// Counts per label: `step:<type>`, `steps:<n>`, `gait:<gait>`, `action:<kind>`,
     /// `actions:<n>`, `cells` (distinct goal cells), ...
     pub labels: BTreeMap<String, usize>,
+    /// Distinct lexicon words the split's texts use, per kind: `verb`, `adv`, `dir`, `mood`.
+    #[serde(default)]
+    pub distinct_words: BTreeMap<String, usize>,
 }
 
 /// Everything the test split holds out, by id (see the `splits` module).
@@ -42,7 +45,19 @@ pub struct HeldOut {
     pub human_compositions: Vec<String>,
     pub human_templates: Vec<String>,
     pub question_templates: Vec<String>,
+    /// Test-only lexicon words (ids `<group>.<word>`, `mood.<mood>.<word>`), chosen by
+    /// [`LEXICON_RULE`].
+    #[serde(default)]
+    pub lexicon_words: Vec<String>,
+    #[serde(default)]
+    pub lexicon_rule: String,
 }
+
+/// How the test-only words of the lexicon were chosen (see `crates/lab/data/lexicon`).
+pub const LEXICON_RULE: &str = "A quarter of the WordNet and VADER words are test-only: those \
+whose SHA-1 starts with a byte divisible by 4, except each group's first word. Training and \
+validation texts never use them; in test they may appear in any caption, and one caption of \
+each novel-phrasing test sample is forced to use a test-only word or phrasing.";
 
 impl HeldOut {
     pub fn current() -> Self {
@@ -59,6 +74,8 @@ impl HeldOut {
                 .collect(),
             human_templates: owned(super::human_text::held_out_templates()),
             question_templates: owned(super::questions::held_out_templates()),
+            lexicon_words: owned(super::lexicon::held_out_ids()),
+            lexicon_rule: LEXICON_RULE.to_owned(),
         }
     }
 }
@@ -84,13 +101,23 @@ substitute for QUAD-LOCO, HumanML3D or QUES-CAP.";
 struct Entry<'a> {
     frames: usize,
     texts: Vec<&'a str>,
+    /// Template and word ids of the texts.
+    templates: Vec<&'a str>,
     held_out: bool,
     labels: Vec<String>,
+}
+
+/// Lexicon ids look like `verb.turn.pivot` or `mood.calm.calmly`; template ids of the
+/// phrase tables do not start with these kinds.
+fn is_lexicon_word(id: &str) -> bool {
+    let mut parts = id.split('.');
+    matches!(parts.next(), Some("verb" | "adv" | "dir" | "mood")) && parts.count() == 2
 }
 
 fn summarize<'a>(entries: impl Iterator<Item = Entry<'a>>) -> SplitSummary {
     let mut summary = SplitSummary::default();
     let mut distinct = BTreeSet::new();
+    let mut words: BTreeSet<&str> = BTreeSet::new();
     let (mut min, mut max) = (usize::MAX, 0);
     for entry in entries {
         summary.samples += 1;
@@ -99,12 +126,17 @@ fn summarize<'a>(entries: impl Iterator<Item = Entry<'a>>) -> SplitSummary {
         max = max.max(entry.frames);
         summary.texts += entry.texts.len();
         distinct.extend(entry.texts);
+        words.extend(entry.templates.into_iter().filter(|id| is_lexicon_word(id)));
         summary.with_held_out += usize::from(entry.held_out);
         for label in entry.labels {
             *summary.labels.entry(label).or_default() += 1;
         }
     }
     summary.distinct_texts = distinct.len();
+    for id in words {
+        let kind = id.split('.').next().unwrap_or_default();
+        *summary.distinct_words.entry(kind.to_owned()).or_default() += 1;
+    }
     let seconds = |frames: usize| frames as f32 / motionglot_core::motion::human::FPS;
     if summary.samples > 0 {
         summary.durations = Durations {
@@ -136,16 +168,25 @@ pub(crate) fn robot_summary(samples: &[RobotSample]) -> SplitSummary {
         Entry {
             frames: s.frames,
             texts: s.captions.iter().map(|c| c.text.as_str()).collect(),
+            templates: caption_templates(&s.captions),
             held_out: !s.held_out.is_empty(),
             labels,
         }
     }))
 }
 
+fn caption_templates(captions: &[super::Caption]) -> Vec<&str> {
+    captions
+        .iter()
+        .flat_map(|c| c.templates.iter().map(String::as_str))
+        .collect()
+}
+
 pub(crate) fn goal_summary(samples: &[GoalSample]) -> SplitSummary {
     let mut summary = summarize(samples.iter().map(|s| Entry {
         frames: s.frames,
         texts: Vec::new(),
+        templates: Vec::new(),
         held_out: false,
         labels: vec![format!("gait:{}", s.gait.label())],
     }));
@@ -165,6 +206,7 @@ pub(crate) fn human_summary(samples: &[HumanSample]) -> SplitSummary {
         Entry {
             frames: s.frames,
             texts: s.captions.iter().map(|c| c.text.as_str()).collect(),
+            templates: caption_templates(&s.captions),
             held_out: !s.held_out.is_empty(),
             labels,
         }
@@ -175,6 +217,7 @@ pub(crate) fn question_summary(samples: &[QuestionSample]) -> SplitSummary {
     summarize(samples.iter().map(|s| Entry {
         frames: s.frames,
         texts: vec![s.question.as_str()],
+        templates: s.templates.iter().map(String::as_str).collect(),
         held_out: !s.held_out.is_empty(),
         labels: vec![format!("action:{}", s.action.kind().label())],
     }))

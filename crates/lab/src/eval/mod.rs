@@ -6,7 +6,8 @@
 //! - **text → robot**: one sample per prompt (the sample's first caption; motions are sampled
 //!   with [`EvalOptions::sampling`], by default the service's top-k 50).
 //!   Direction adherence ([`robot_checks`]: on the reference's step spans, and with free
-//!   timing); back-translation BLEU@1/@4 and ROUGE-L: the
+//!   timing; where the command names a distance or an angle, within a third of it);
+//!   back-translation BLEU@1/@4 and ROUGE-L: the
 //!   generated motion captioned by the bundle itself (robot captioning, greedy) against all of
 //!   the prompt's captions; Diversity of the [`robot_checks::robot_features`] summaries,
 //!   standardised by the real prompts' trajectories, for generated and real motions; MMod

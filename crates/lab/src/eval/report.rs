@@ -69,7 +69,8 @@ pub struct TextToRobotReport {
     pub prompts: usize,
     pub samples: usize,
     pub failed: usize,
-    /// % of samples whose path matches every step of the command program.
+    /// % of samples whose path matches every step of the command program (direction, and
+    /// within a third of every distance or angle the command names).
     pub direction_adherence: Option<f64>,
     /// The same rule on the real trajectories of the prompts.
     pub real_direction_adherence: Option<f64>,
