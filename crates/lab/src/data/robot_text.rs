@@ -539,7 +539,7 @@ const NO_AMOUNT: [AmountPhrase; 1] = [amount(seen("amount.none", ""), any)];
 const ADVERB_PLACES: [Variant; 2] = [seen("mood.before", "{w} "), seen("mood.after", " {w}")];
 const ADJECTIVE_PLACES: [Variant; 2] = [
     seen("mood.feeling", "feeling {w}, "),
-    seen("mood.in_a_mood", " in a {w} mood"),
+    seen("mood.in_a_mood", " in {a} {w} mood"),
 ];
 
 /// Share of trot captions that carry a calm or negative mood word.
@@ -770,7 +770,7 @@ pub(crate) fn plan_caption(
         .steps
         .iter()
         .enumerate()
-        .map(|(i, step)| plan_step(step, rng, slot, |s| slot_for(s), i))
+        .map(|(i, step)| plan_step(step, rng, slot, slot_for, i))
         .collect();
     let mood = plan_mood(
         program.gait,
@@ -907,7 +907,13 @@ pub(crate) fn render_caption(program: &RobotProgram, plan: &CaptionPlan) -> Capt
         let word = entry(lexicon::mood_words(m.mood, m.part), m.word)?;
         let place = entry(mood_places(m.part), m.place)?;
         used.extend([word.id, place.id]);
-        Some((place.text.replace("{w}", word.text), place.id))
+        let article = if word.text.starts_with(['a', 'e', 'i', 'o', 'u']) {
+            "an"
+        } else {
+            "a"
+        };
+        let words = place.text.replace("{a}", article).replace("{w}", word.text);
+        Some((words, place.id))
     });
     let mut text = String::new();
     if let Some((words, "mood.feeling")) = &mood_text {

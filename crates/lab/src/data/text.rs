@@ -107,8 +107,10 @@ pub(crate) fn gerund(phrase: &str) -> String {
     } else if verb.ends_with('e') && !verb.ends_with("ee") && verb.len() > 2 {
         format!("{}ing", &verb[..verb.len() - 1])
     } else if let [.., a, b, c] = chars[..] {
-        // One-syllable words ending consonant-vowel-consonant double it: run -> running.
-        let doubles = vowel_groups == 1 && !is_vowel(a) && is_vowel(b) && !"aeiouwxy".contains(c);
+        // One-syllable words ending consonant-vowel-consonant double it (run -> running), as
+        // do compounds of "step" (sidestep -> sidestepping).
+        let cvc = !is_vowel(a) && is_vowel(b) && !"aeiouwxy".contains(c);
+        let doubles = cvc && (vowel_groups == 1 || verb.ends_with("step"));
         if doubles {
             format!("{verb}{c}ing")
         } else {
@@ -225,6 +227,8 @@ mod tests {
         assert_eq!(gerund("tie"), "tying");
         assert_eq!(gerund("go"), "going");
         assert_eq!(gerund("sit down"), "sitting down");
+        assert_eq!(gerund("side-step"), "side-stepping");
+        assert_eq!(gerund("sidestep"), "sidestepping");
     }
 
     #[test]
