@@ -8,6 +8,7 @@
 //! scheduling of the math kernels.
 
 pub mod corpus;
+pub mod fast_gpt;
 pub mod gpt;
 pub mod vqvae;
 
