@@ -1,4 +1,5 @@
-//! `motionglot bench decode`: decode throughput of a bundle's GPT at several batch sizes.
+//! `motionglot bench decode|train|serve|soak`: decode throughput of a bundle's GPT at several
+//! batch sizes, training throughput of the GPT trainer, and load tests of the service.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -14,6 +15,9 @@ use motionglot_core::model::gpt2::{Gpt2, KvCache, Outputs, SequenceStep};
 pub enum BenchCommand {
     /// Tokens per second of batched decoding (prefill excluded).
     Decode(DecodeArgs),
+    /// Training throughput of the GPT trainer on random tokens (compare with
+    /// `torch_train_speed.py` of the benchmark scripts, same arguments).
+    Train(TrainArgs),
     /// Load test of the HTTP service at several concurrency levels.
     Serve(super::load::LoadArgs),
     /// Mixed REST, SSE and gRPC-stream load on a running server for a long time: errors,
@@ -38,9 +42,35 @@ pub struct DecodeArgs {
     dtype: super::WeightDtype,
 }
 
+#[derive(Args)]
+pub struct TrainArgs {
+    #[arg(long, default_value_t = 2206)]
+    vocab: usize,
+    #[arg(long, default_value_t = 192)]
+    n_embd: usize,
+    #[arg(long, default_value_t = 4)]
+    n_layer: usize,
+    #[arg(long, default_value_t = 6)]
+    n_head: usize,
+    #[arg(long, default_value_t = 16)]
+    batch: usize,
+    #[arg(long, default_value_t = 128)]
+    seq: usize,
+    /// Timed steps (after 3 untimed ones).
+    #[arg(long, default_value_t = 10)]
+    steps: usize,
+    /// Compute threads (the PyTorch script uses 2).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Repetitions; each prints a line (take the best under contention).
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
+}
+
 pub fn run(command: BenchCommand) -> anyhow::Result<()> {
     match command {
         BenchCommand::Decode(args) => decode(args),
+        BenchCommand::Train(args) => train(args),
         BenchCommand::Serve(args) => super::load::run(args),
         BenchCommand::Soak(args) => super::soak::run(args),
     }
@@ -82,6 +112,34 @@ fn decode(args: DecodeArgs) -> anyhow::Result<()> {
                 "tokens_per_s": tokens / seconds,
             }))?;
         }
+    }
+    Ok(())
+}
+
+fn train(args: TrainArgs) -> anyhow::Result<()> {
+    let cfg = motionglot_core::model::gpt2::Config::with_shape(
+        args.vocab,
+        args.seq.max(256),
+        args.n_embd,
+        args.n_layer,
+        args.n_head,
+    );
+    for _ in 0..args.repeat.max(1) {
+        let speed = motionglot_lab::train::fast_gpt::speed::measure(
+            &cfg,
+            args.batch,
+            args.seq,
+            3,
+            args.steps,
+            args.threads,
+        )?;
+        print_json(&json!({
+            "vocab": args.vocab,
+            "n_embd": args.n_embd,
+            "n_layer": args.n_layer,
+            "n_head": args.n_head,
+            "speed": speed,
+        }))?;
     }
     Ok(())
 }

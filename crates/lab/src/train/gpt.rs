@@ -8,31 +8,31 @@
 //! - AdamW, linear warm-up then cosine decay to 10 % of the peak rate, gradient norm clipped
 //!   at 1.
 //! - A checkpoint is a complete model bundle (`BundleParts::write`, so it is loaded back and
-//!   validated) plus `train_state.json` ([`GptState`]). The AdamW moments are not saved
-//!   (candle keeps them private): a resumed run restarts them with a short re-warm-up.
+//!   validated) plus the AdamW moments (`adamw.safetensors`) and `train_state.json`
+//!   ([`GptState`]); batches depend on the seed and the step only, so a resumed run
+//!   continues exactly as an uninterrupted one.
+//! - The arithmetic runs on [`super::fast_gpt`], one thread per core.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use candle_core::{DType, Device, Tensor, Var, D};
-use candle_nn::{Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use candle_core::{Device, Tensor};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::corpus::Sequence;
-use super::{
-    clip_gradients, learning_rate, lock_vars, read_json, restore, seeded_init, snapshot,
-    write_json, Init, Progress,
-};
-use motionglot_core::model::bundle::{BundleConfig, BundleParts, GPT_FILE};
-use motionglot_core::model::gpt2::Gpt2;
+use super::fast_gpt::{default_threads, AdamW, AdamWParams, Batch, FastGpt, Layout};
+use super::{init_values, learning_rate, read_json, save_tensors, write_json, Init, Progress};
+use motionglot_core::model::bundle::{read_finite_tensors, BundleConfig, BundleParts, GPT_FILE};
 use motionglot_core::model::template::Task;
 use motionglot_core::motion::robot::GoalGrid;
 
 pub const STATE_FILE: &str = "train_state.json";
+/// The AdamW moments of a checkpoint, one tensor per parameter and moment.
+pub const OPTIMIZER_FILE: &str = "adamw.safetensors";
 /// Sequences drawn per pool, in batches.
 const POOL_BATCHES: usize = 8;
 
@@ -109,6 +109,9 @@ pub struct GptState {
     pub history: Vec<super::vqvae::LossPoint>,
     pub tokens_seen: u64,
     pub elapsed_s: f64,
+    /// AdamW updates behind the saved moments (0: none saved).
+    #[serde(default)]
+    pub optimizer_step: u64,
     pub note: String,
 }
 
@@ -122,77 +125,67 @@ pub struct GptReport {
     pub elapsed_s: f64,
 }
 
-/// One padded batch: inputs `[B, T]`, targets `[B*T]`, loss mask `[B*T]`.
-struct Batch {
-    inputs: Tensor,
-    targets: Tensor,
-    mask: Tensor,
-    tokens: usize,
-}
-
-fn make_batch(seqs: &[&Sequence], pad: u32) -> anyhow::Result<Batch> {
-    let t = seqs
+/// One padded batch of `seqs` (pads are `pad` and carry no loss).
+fn make_batch(seqs: &[&Sequence], pad: u32) -> Batch {
+    let time = seqs
         .iter()
         .map(|s| s.ids.len() - 1)
         .max()
         .unwrap_or(1)
         .max(1);
-    let b = seqs.len();
-    let mut inputs = vec![pad; b * t];
-    let mut targets = vec![pad; b * t];
-    let mut mask = vec![0f32; b * t];
-    let mut tokens = 0;
+    let size = seqs.len();
+    let mut batch = Batch {
+        size,
+        time,
+        inputs: vec![pad; size * time],
+        targets: vec![pad; size * time],
+        scored: vec![false; size * time],
+    };
     for (i, s) in seqs.iter().enumerate() {
         for j in 0..s.ids.len() - 1 {
-            inputs[i * t + j] = s.ids[j];
-            targets[i * t + j] = s.ids[j + 1];
-            if j + 1 >= s.prompt_len {
-                mask[i * t + j] = 1.0;
-                tokens += 1;
-            }
+            let r = i * time + j;
+            batch.inputs[r] = s.ids[j];
+            batch.targets[r] = s.ids[j + 1];
+            batch.scored[r] = j + 1 >= s.prompt_len;
         }
     }
-    let dev = Device::Cpu;
-    Ok(Batch {
-        inputs: Tensor::from_vec(inputs, (b, t), &dev)?,
-        targets: Tensor::from_vec(targets, b * t, &dev)?,
-        mask: Tensor::from_vec(mask, b * t, &dev)?,
-        tokens,
-    })
+    batch
 }
 
-/// Masked mean cross-entropy of a batch (a differentiable scalar) and its token count.
-fn batch_loss(model: &Gpt2, batch: &Batch) -> anyhow::Result<Tensor> {
-    let logits = model.forward_dense(&batch.inputs)?;
-    let v = logits.dim(D::Minus1)?;
-    let logp = candle_nn::ops::log_softmax(&logits.reshape(((), v))?, D::Minus1)?;
-    let picked = logp.gather(&batch.targets.unsqueeze(1)?, 1)?.squeeze(1)?;
-    let total = (picked * &batch.mask)?.sum_all()?;
-    Ok((total.neg()? / batch.tokens.max(1) as f64)?)
-}
-
-/// Draws pools of sequences and serves them as length-sorted batches.
+/// Serves length-sorted batches from pools of `batch * POOL_BATCHES` sequences. The pool of
+/// a step depends on the seed and the step only, so a resumed run sees the batches that an
+/// uninterrupted one would.
 struct Sampler<'a> {
     by_task: Vec<Vec<&'a Sequence>>,
-    queue: Vec<Vec<&'a Sequence>>,
     batch: usize,
+    seed: u64,
+    pool_index: Option<usize>,
+    pool: Vec<Vec<&'a Sequence>>,
 }
 
 impl<'a> Sampler<'a> {
-    fn new(train: &'a [Sequence], batch: usize) -> Self {
+    fn new(train: &'a [Sequence], batch: usize, seed: u64) -> Self {
         let mut groups: BTreeMap<&'static str, Vec<&Sequence>> = BTreeMap::new();
         for s in train {
             groups.entry(s.task.name()).or_default().push(s);
         }
         Self {
             by_task: groups.into_values().collect(),
-            queue: Vec::new(),
             batch,
+            seed,
+            pool_index: None,
+            pool: Vec::new(),
         }
     }
 
-    fn next(&mut self, rng: &mut ChaCha8Rng) -> Vec<&'a Sequence> {
-        if self.queue.is_empty() {
+    /// The batch of training step `step`: task uniformly among the tasks present, then a
+    /// sequence of that task uniformly.
+    fn batch_at(&mut self, step: usize) -> &[&'a Sequence] {
+        let index = step / POOL_BATCHES;
+        if self.pool_index != Some(index) {
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                self.seed ^ (index as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            );
             let mut pool: Vec<&Sequence> = (0..self.batch * POOL_BATCHES)
                 .map(|_| {
                     let task = &self.by_task[rng.random_range(0..self.by_task.len())];
@@ -200,10 +193,11 @@ impl<'a> Sampler<'a> {
                 })
                 .collect();
             pool.sort_by_key(|s| s.ids.len());
-            self.queue = pool.chunks(self.batch).map(<[_]>::to_vec).collect();
-            self.queue.shuffle(rng);
+            self.pool = pool.chunks(self.batch).map(<[_]>::to_vec).collect();
+            self.pool.shuffle(&mut rng);
+            self.pool_index = Some(index);
         }
-        self.queue.pop().unwrap_or_default()
+        &self.pool[step % POOL_BATCHES]
     }
 }
 
@@ -226,7 +220,7 @@ fn validation_subset(val: &[Sequence], per_task: usize, seed: u64) -> Vec<&Seque
 
 /// Token-weighted validation loss over all tasks, and per task.
 fn evaluate(
-    model: &Gpt2,
+    engine: &mut FastGpt,
     val: &[&Sequence],
     batch: usize,
     pad: u32,
@@ -235,11 +229,12 @@ fn evaluate(
     for task in Task::ALL {
         let seqs: Vec<&Sequence> = val.iter().copied().filter(|s| s.task == task).collect();
         for chunk in seqs.chunks(batch.max(1)) {
-            let b = make_batch(chunk, pad)?;
-            let loss = batch_loss(model, &b)?.to_scalar::<f32>()?;
+            let b = make_batch(chunk, pad);
+            let loss = engine.loss(&b)?;
+            let tokens = b.scored_tokens();
             let e = per_task.entry(task.name().to_string()).or_default();
-            e.0 += f64::from(loss) * b.tokens as f64;
-            e.1 += b.tokens;
+            e.0 += f64::from(loss) * tokens as f64;
+            e.1 += tokens;
         }
     }
     let (sum, n) = per_task
@@ -311,20 +306,95 @@ fn goal_grid_rows(grid: &GoalGrid, n_embd: usize) -> anyhow::Result<Vec<f32>> {
 }
 
 /// Overwrites the goal-token rows of the (tied) embedding matrix with [`goal_grid_rows`].
-fn init_goal_rows(varmap: &VarMap, config: &BundleConfig) -> anyhow::Result<()> {
-    let vars = lock_vars(varmap)?;
-    let wte = vars
-        .get("wte.weight")
-        .context("the model has no wte.weight to initialise goal tokens in")?;
+fn init_goal_rows(
+    layout: &Layout,
+    params: &mut [f32],
+    config: &BundleConfig,
+) -> anyhow::Result<()> {
     let goal = &config.vocabulary.goal;
     let n_embd = config.gpt.n_embd;
     let rows = goal_grid_rows(&config.goal_grid, n_embd)?;
-    let goal_rows = Tensor::from_vec(rows, (goal.count as usize, n_embd), wte.device())?;
-    let before = wte.narrow(0, 0, goal.start as usize)?;
-    let after_start = goal.end() as usize;
-    let after = wte.narrow(0, after_start, wte.dim(0)? - after_start)?;
-    wte.set(&Tensor::cat(&[&before, &goal_rows, &after], 0)?)?;
+    let start = layout.wte + goal.start as usize * n_embd;
+    params[start..start + rows.len()].copy_from_slice(&rows);
     Ok(())
+}
+
+/// The initial parameters of a fresh run, drawn from the seed in name order.
+fn initial_params(
+    layout: &Layout,
+    config: &BundleConfig,
+    opts: &GptTrainOptions,
+) -> anyhow::Result<Vec<f32>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+    let residual = 0.02 / (2.0 * config.gpt.n_layer as f32).sqrt();
+    let mut params = vec![0f32; layout.len()];
+    for entry in layout.entries_by_name() {
+        let init = match (entry.name.as_str(), entry.shape.len()) {
+            (n, 1) if n.ends_with("bias") => Init::Zero,
+            (_, 1) => Init::One,
+            (n, _) if n.ends_with("c_proj.weight") => Init::Normal(residual),
+            ("wpe.weight", _) => Init::Normal(0.01),
+            _ => Init::Normal(0.02),
+        };
+        let range = entry.range();
+        params[range.clone()].copy_from_slice(&init_values(init, range.len(), &mut rng));
+    }
+    if opts.goal_init == GoalInit::Grid {
+        init_goal_rows(layout, &mut params, config)?;
+    }
+    Ok(params)
+}
+
+/// The optimiser state file's tensor names for the moments of parameter `name`.
+fn moment_names(name: &str) -> [String; 2] {
+    [
+        format!("first_moment.{name}"),
+        format!("second_moment.{name}"),
+    ]
+}
+
+fn save_optimizer(layout: &Layout, optimizer: &AdamW, path: &Path) -> anyhow::Result<()> {
+    let first = layout.tensors(&optimizer.first_moment)?;
+    let second = layout.tensors(&optimizer.second_moment)?;
+    let mut tensors = HashMap::new();
+    for (name, tensor) in first {
+        tensors.insert(moment_names(&name)[0].clone(), tensor);
+    }
+    for (name, tensor) in second {
+        tensors.insert(moment_names(&name)[1].clone(), tensor);
+    }
+    save_tensors(path, &tensors)
+}
+
+/// The moments saved by [`save_optimizer`], or None for a checkpoint without them (written
+/// before they were saved).
+fn load_optimizer(
+    layout: &Layout,
+    params: AdamWParams,
+    step: u64,
+    path: &Path,
+) -> anyhow::Result<Option<AdamW>> {
+    if !path.is_file() || step == 0 {
+        return Ok(None);
+    }
+    let saved = read_finite_tensors(path, &Device::Cpu)?;
+    let part = |k: usize| -> anyhow::Result<Vec<f32>> {
+        let renamed: HashMap<String, Tensor> = layout
+            .entries_by_name()
+            .iter()
+            .filter_map(|e| {
+                let key = &moment_names(&e.name)[k];
+                saved.get(key).map(|t| (e.name.clone(), t.clone()))
+            })
+            .collect();
+        layout.flatten(&renamed, &path.display().to_string())
+    };
+    Ok(Some(AdamW {
+        params,
+        step,
+        first_moment: part(0)?,
+        second_moment: part(1)?,
+    }))
 }
 
 /// Trains (or, with `resume` and a checkpoint in `out`, continues) the GPT-2 of `setup`.
@@ -335,6 +405,20 @@ pub fn train_gpt(
     opts: &GptTrainOptions,
     out: &Path,
     resume: bool,
+) -> anyhow::Result<GptReport> {
+    train_gpt_until(setup, train, val, opts, out, resume, opts.steps)
+}
+
+/// [`train_gpt`] stopping after step `stop_at` (at most `opts.steps`), as a run killed there
+/// would after its checkpoint.
+fn train_gpt_until(
+    setup: &GptSetup,
+    train: &[Sequence],
+    val: &[Sequence],
+    opts: &GptTrainOptions,
+    out: &Path,
+    resume: bool,
+    stop_at: usize,
 ) -> anyhow::Result<GptReport> {
     setup
         .config
@@ -350,11 +434,13 @@ pub fn train_gpt(
     check_sequences(val, &setup.config, "validation")?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let cfg = setup.config.gpt.clone();
-    let varmap = VarMap::new();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    let model = Gpt2::load(vb, &cfg)?;
+    let layout = Layout::new(&cfg)?;
+    let adam_params = AdamWParams {
+        weight_decay: opts.weight_decay,
+        ..Default::default()
+    };
     let state_path = out.join(STATE_FILE);
-    let mut state = if resume && state_path.is_file() {
+    let (mut state, params, optimizer) = if resume && state_path.is_file() {
         let state: GptState = read_json(&state_path)?;
         let saved = motionglot_core::model::bundle::read_config(
             &out.join(motionglot_core::model::bundle::CONFIG_FILE),
@@ -366,23 +452,17 @@ pub fn train_gpt(
             );
         }
         let path = out.join(GPT_FILE);
-        let tensors = motionglot_core::model::bundle::read_finite_tensors(&path, &Device::Cpu)?;
-        restore(&varmap, &tensors, &path)?;
-        state
+        let tensors = read_finite_tensors(&path, &Device::Cpu)?;
+        let params = layout.flatten(&tensors, &path.display().to_string())?;
+        let optimizer = load_optimizer(
+            &layout,
+            adam_params,
+            state.optimizer_step,
+            &out.join(OPTIMIZER_FILE),
+        )?;
+        (state, params, optimizer)
     } else {
-        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
-        let residual = 0.02 / (2.0 * cfg.n_layer as f32).sqrt();
-        seeded_init(&varmap, &mut rng, |name, shape| match (name, shape.len()) {
-            (n, 1) if n.ends_with("bias") => Init::Zero,
-            (_, 1) => Init::One,
-            (n, _) if n.ends_with("c_proj.weight") => Init::Normal(residual),
-            ("wpe.weight", _) => Init::Normal(0.01),
-            _ => Init::Normal(0.02),
-        })?;
-        if opts.goal_init == GoalInit::Grid {
-            init_goal_rows(&varmap, &setup.config)?;
-        }
-        GptState {
+        let state = GptState {
             kind: "gpt".into(),
             step: 0,
             options: opts.clone(),
@@ -392,63 +472,52 @@ pub fn train_gpt(
             history: Vec::new(),
             tokens_seen: 0,
             elapsed_s: 0.0,
-            note: "Loss on answer tokens only. AdamW moments are not checkpointed; a resumed \
-                   run restarts them."
-                .into(),
-        }
+            optimizer_step: 0,
+            note: format!(
+                "Loss on answer tokens only. The AdamW moments are in {OPTIMIZER_FILE}, so a \
+                 resumed run continues exactly."
+            ),
+        };
+        let params = initial_params(&layout, &setup.config, opts)?;
+        (state, params, Some(AdamW::new(layout.len(), adam_params)))
     };
     state.options = opts.clone();
     let resumed_at = state.step;
-    let mut rng = ChaCha8Rng::seed_from_u64(
-        opts.seed ^ (resumed_at as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 2,
-    );
-    let pad = setup.config.vocabulary.end_of_text.id;
-    let val_subset = validation_subset(val, opts.val_per_task, opts.seed);
-    let vars: Vec<Var> = {
-        let map = lock_vars(&varmap)?;
-        let mut names: Vec<&String> = map.keys().collect();
-        names.sort();
-        names.into_iter().map(|n| map[n].clone()).collect()
-    };
-    let mut opt = candle_nn::AdamW::new(
-        vars.clone(),
-        ParamsAdamW {
-            lr: opts.lr,
-            weight_decay: opts.weight_decay,
-            ..Default::default()
-        },
-    )?;
-    let mut sampler = Sampler::new(train, opts.batch);
-    let progress = Progress::new(opts.steps as u64, resumed_at as u64, opts.quiet);
-    let elapsed_before = state.elapsed_s;
-    let (mut acc, mut acc_n, mut run_tokens) = (0f64, 0usize, 0u64);
-    let rewarm = if resumed_at > 0 {
+    // A checkpoint without moments restarts them; a short re-warm-up keeps the first
+    // updates (normalised by a nearly empty second moment) from being too large.
+    let rewarm = if optimizer.is_none() && resumed_at > 0 {
         20.min(opts.warmup.max(1))
     } else {
         0
     };
-    while state.step < opts.steps {
+    let mut optimizer = optimizer.unwrap_or_else(|| AdamW::new(layout.len(), adam_params));
+    let mut engine = FastGpt::new(layout, params, default_threads())?;
+    let pad = setup.config.vocabulary.end_of_text.id;
+    let val_subset = validation_subset(val, opts.val_per_task, opts.seed);
+    let mut sampler = Sampler::new(train, opts.batch, opts.seed ^ 2);
+    let progress = Progress::new(opts.steps as u64, resumed_at as u64, opts.quiet);
+    let elapsed_before = state.elapsed_s;
+    let (mut acc, mut acc_n, mut run_tokens) = (0f64, 0usize, 0u64);
+    let stop_at = stop_at.min(opts.steps);
+    while state.step < stop_at {
         let step = state.step;
         let mut lr = learning_rate(step, opts.steps, opts.warmup, opts.lr, 0.1);
         if step - resumed_at < rewarm {
             lr *= (step - resumed_at + 1) as f64 / rewarm as f64;
         }
-        opt.set_learning_rate(lr);
-        let seqs = sampler.next(&mut rng);
-        let batch = make_batch(&seqs, pad)?;
-        let loss = batch_loss(&model, &batch)?;
-        let mut grads = loss.backward()?;
-        clip_gradients(&mut grads, &vars, 1.0)?;
-        opt.step(&grads)?;
-        let value = loss.to_scalar::<f32>()?;
+        let batch = make_batch(sampler.batch_at(step), pad);
+        let value = engine.loss_and_gradients(&batch)?;
         if !value.is_finite() {
             anyhow::bail!("the loss became {value} at step {step} (lower --lr)");
         }
+        engine.clip_gradients(1.0)?;
+        engine.apply(&mut optimizer, lr);
         acc += f64::from(value);
         acc_n += 1;
-        state.tokens_seen += batch.inputs.elem_count() as u64;
-        run_tokens += batch.inputs.elem_count() as u64;
+        state.tokens_seen += batch.rows() as u64;
+        run_tokens += batch.rows() as u64;
         state.step += 1;
+        state.optimizer_step = optimizer.step;
         let done = state.step;
         let elapsed = progress.elapsed_s();
         let rate = run_tokens as f64 / elapsed.max(1e-9);
@@ -465,7 +534,7 @@ pub fn train_gpt(
             acc_n = 0;
         }
         if done % opts.val_every.max(1) == 0 || done == opts.steps {
-            let (v, per_task) = evaluate(&model, &val_subset, opts.batch, pad)?;
+            let (v, per_task) = evaluate(&mut engine, &val_subset, opts.batch, pad)?;
             state.val_loss = v;
             state.val_loss_per_task = per_task.clone();
             let detail: Vec<String> = per_task
@@ -485,12 +554,12 @@ pub fn train_gpt(
         }
         if done % opts.checkpoint_every.max(1) == 0 || done == opts.steps {
             state.elapsed_s = elapsed_before + progress.elapsed_s();
-            save_checkpoint(setup, &varmap, &state, out)?;
+            save_checkpoint(setup, &engine, &optimizer, &state, out)?;
         }
     }
     progress.finish();
     if !out.join(GPT_FILE).is_file() {
-        save_checkpoint(setup, &varmap, &state, out)?;
+        save_checkpoint(setup, &engine, &optimizer, &state, out)?;
     }
     Ok(GptReport {
         out: out.to_path_buf(),
@@ -502,20 +571,24 @@ pub fn train_gpt(
     })
 }
 
+/// Writes the bundle, then the optimiser moments, then the state that points at both.
 fn save_checkpoint(
     setup: &GptSetup,
-    varmap: &VarMap,
+    engine: &FastGpt,
+    optimizer: &AdamW,
     state: &GptState,
     out: &Path,
 ) -> anyhow::Result<()> {
+    let layout = engine.layout();
     let parts = BundleParts {
         config: setup.config.clone(),
         tokenizer: setup.tokenizer.clone(),
-        gpt: snapshot(varmap)?,
+        gpt: layout.tensors(engine.params())?,
         human_vqvae: setup.human_vqvae.clone(),
         robot_vqvae: setup.robot_vqvae.clone(),
     };
     parts.write(out)?;
+    save_optimizer(layout, optimizer, &out.join(OPTIMIZER_FILE))?;
     write_json(&out.join(STATE_FILE), state)
 }
 
@@ -687,75 +760,104 @@ mod tests {
         assert!(train_gpt(&other, &seqs, &seqs, &options(30), dir.path(), true).is_err());
     }
 
-    /// Every parameter gets a gradient through `forward_dense` (candle's fused layer norm
-    /// records no backward op, which once left only the embedding trainable), and attention
-    /// weights' gradients match finite differences.
+    /// A resumed run repeats an uninterrupted one bit for bit: parameters, moments and
+    /// batches all carry over.
+    #[test]
+    fn a_resumed_run_continues_exactly() {
+        let (setup, seqs) = setup();
+        let (straight, resumed) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let opts = options(20);
+        train_gpt(&setup, &seqs, &seqs, &opts, straight.path(), false).unwrap();
+        train_gpt_until(&setup, &seqs, &seqs, &opts, resumed.path(), false, 10).unwrap();
+        let state: GptState = read_json(&resumed.path().join(STATE_FILE)).unwrap();
+        assert_eq!((state.step, state.optimizer_step), (10, 10));
+        train_gpt(&setup, &seqs, &seqs, &opts, resumed.path(), true).unwrap();
+        for file in [GPT_FILE, OPTIMIZER_FILE] {
+            let read = |dir: &Path| read_finite_tensors(&dir.join(file), &Device::Cpu).unwrap();
+            let (a, b) = (read(straight.path()), read(resumed.path()));
+            assert_eq!(a.len(), b.len());
+            for (name, tensor) in &a {
+                let values = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                assert_eq!(values(tensor), values(&b[name]), "{file}: {name}");
+            }
+        }
+    }
+
+    /// The flat initialisation draws what `seeded_init` drew on the candle model's variables.
+    #[test]
+    fn initial_parameters_follow_the_seeded_init_of_the_candle_model() {
+        let (setup, _) = setup();
+        let cfg = &setup.config.gpt;
+        let layout = Layout::new(cfg).unwrap();
+        let opts = options(1);
+        let params = initial_params(&layout, &setup.config, &opts).unwrap();
+        let varmap = candle_nn::VarMap::new();
+        let vb = candle_nn::VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &Device::Cpu);
+        motionglot_core::model::gpt2::Gpt2::load(vb, cfg).unwrap();
+        let residual = 0.02 / (2.0 * cfg.n_layer as f32).sqrt();
+        let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
+        crate::train::seeded_init(&varmap, &mut rng, |name, shape| match (name, shape.len()) {
+            (n, 1) if n.ends_with("bias") => Init::Zero,
+            (_, 1) => Init::One,
+            (n, _) if n.ends_with("c_proj.weight") => Init::Normal(residual),
+            ("wpe.weight", _) => Init::Normal(0.01),
+            _ => Init::Normal(0.02),
+        })
+        .unwrap();
+        let expected = crate::train::snapshot(&varmap).unwrap();
+        assert_eq!(layout.flatten(&expected, "candle").unwrap(), params);
+    }
+
+    /// Every parameter gets a gradient, and the attention weights' gradients match finite
+    /// differences of the loss.
     #[test]
     fn every_parameter_gets_the_right_gradient() {
-        let dev = Device::Cpu;
         let cfg = Config::with_shape(31, 16, 16, 1, 2);
-        let varmap = VarMap::new();
-        let model = Gpt2::load(VarBuilder::from_varmap(&varmap, DType::F32, &dev), &cfg).unwrap();
+        let layout = Layout::new(&cfg).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        seeded_init(&varmap, &mut rng, |name, _| {
-            if name.contains("ln") && name.ends_with("weight") {
+        let mut params = vec![0f32; layout.len()];
+        for e in layout.entries_by_name() {
+            let init = if e.name.contains("ln") && e.name.ends_with("weight") {
                 Init::One
             } else {
                 Init::Normal(0.5)
-            }
-        })
-        .unwrap();
-        let tokens = Tensor::new(&[[1u32, 5, 9, 3, 7, 2]], &dev).unwrap();
-        let r = Tensor::randn(0f32, 1.0, (1, 6, 31), &dev).unwrap();
-        let loss = |m: &Gpt2| {
-            (m.forward_dense(&tokens).unwrap() * &r)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .to_dtype(DType::F64)
-                .unwrap()
+            };
+            let range = e.range();
+            params[range.clone()].copy_from_slice(&init_values(init, range.len(), &mut rng));
+        }
+        let batch = Batch {
+            size: 1,
+            time: 6,
+            inputs: vec![1, 5, 9, 3, 7, 2],
+            targets: vec![4, 11, 0, 30, 8, 13],
+            scored: vec![true; 6],
         };
-        let grads = loss(&model).backward().unwrap();
-        let vars = varmap.data().lock().unwrap().clone();
-        for (name, var) in &vars {
+        let mut engine = FastGpt::new(layout.clone(), params.clone(), 1).unwrap();
+        engine.loss_and_gradients(&batch).unwrap();
+        let grads = engine.grads().to_vec();
+        for e in layout.entries_by_name() {
             assert!(
-                grads.get(var.as_tensor()).is_some(),
-                "no gradient for {name}"
+                grads[e.range()].iter().any(|&g| g != 0.0),
+                "no gradient for {}",
+                e.name
             );
         }
-        let var = &vars["h.0.attn.c_attn.weight"];
-        let g = grads
-            .get(var.as_tensor())
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap();
-        let orig = var
-            .as_tensor()
-            .flatten_all()
-            .unwrap()
-            .to_vec1::<f32>()
-            .unwrap();
+        let attn = layout.entry("h.0.attn.c_attn.weight").unwrap().offset;
         // Query, key and value columns of a few input rows.
         for idx in [0usize, 20, 40, 48 * 5 + 3, 48 * 7 + 35] {
             let eps = 1e-2f32;
             let at = |delta: f32| {
-                let mut w = orig.clone();
-                w[idx] += delta;
-                var.set(&Tensor::from_vec(w, var.dims(), &dev).unwrap())
-                    .unwrap();
-                loss(&model).to_scalar::<f64>().unwrap() as f32
+                let mut p = params.clone();
+                p[attn + idx] += delta;
+                FastGpt::new(layout.clone(), p, 1)
+                    .unwrap()
+                    .loss(&batch)
+                    .unwrap()
             };
             let numeric = (at(eps) - at(-eps)) / (2.0 * eps);
-            var.set(&Tensor::from_vec(orig.clone(), var.dims(), &dev).unwrap())
-                .unwrap();
-            let tol = 2e-2 * numeric.abs().max(g[idx].abs()).max(1e-2);
-            assert!(
-                (g[idx] - numeric).abs() < tol,
-                "entry {idx}: {} vs {numeric}",
-                g[idx]
-            );
+            let g = grads[attn + idx];
+            let tol = 2e-2 * numeric.abs().max(g.abs()).max(1e-2);
+            assert!((g - numeric).abs() < tol, "entry {idx}: {g} vs {numeric}");
         }
     }
 

@@ -1,6 +1,7 @@
 //! Training: stage 1 (one motion VQ-VAE per embodiment, [`vqvae`]) and stage 2 (the GPT-2 over
 //! text, motion, goal and control tokens, [`gpt`]), both on the synthetic dataset of
-//! [`crate::data`], with checkpoints that can be resumed. [`corpus`] turns a dataset into the
+//! [`crate::data`], with checkpoints that can be resumed. The GPT trains on [`fast_gpt`], an
+//! engine with a hand-written backward pass; the VQ-VAEs on candle's autograd. [`corpus`] turns a dataset into the
 //! instruction-formatted token sequences of the six tasks and trains the compact text BPE.
 //!
 //! Everything runs on the CPU in f32. Random initialisation, batch sampling and dead-code
@@ -46,16 +47,20 @@ pub(crate) fn seeded_init(
     for name in names {
         let var = &vars[name];
         let shape = var.dims().to_vec();
-        let n: usize = shape.iter().product();
-        let values: Vec<f32> = match init(name, &shape) {
-            Init::Zero => vec![0.0; n],
-            Init::One => vec![1.0; n],
-            Init::Normal(std) => (0..n).map(|_| std * standard_normal(rng)).collect(),
-            Init::Uniform(bound) => (0..n).map(|_| rng.random_range(-bound..=bound)).collect(),
-        };
+        let values = init_values(init(name, &shape), shape.iter().product(), rng);
         var.set(&Tensor::from_vec(values, shape, var.device())?)?;
     }
     Ok(())
+}
+
+/// `n` values drawn from `rng` as `init` says.
+pub(crate) fn init_values(init: Init, n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    match init {
+        Init::Zero => vec![0.0; n],
+        Init::One => vec![1.0; n],
+        Init::Normal(std) => (0..n).map(|_| std * standard_normal(rng)).collect(),
+        Init::Uniform(bound) => (0..n).map(|_| rng.random_range(-bound..=bound)).collect(),
+    }
 }
 
 pub(crate) fn lock_vars(

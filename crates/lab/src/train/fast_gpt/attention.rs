@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 
-use super::kernels::{fast_exp, matmul_raw, View};
+use super::kernels::{matmul_raw, simd, View};
 
 /// Shapes of one attention call.
 #[derive(Debug, Clone, Copy)]
@@ -40,7 +40,12 @@ impl Shape {
     /// One head's columns of the `[B*T, C]` attention output.
     fn out_view(&self, b: usize, h: usize) -> View {
         let c = self.embd();
-        View::rows_at(b * self.time * c + h * self.head_dim, self.time, self.head_dim, c)
+        View::rows_at(
+            b * self.time * c + h * self.head_dim,
+            self.time,
+            self.head_dim,
+            c,
+        )
     }
 
     fn probs_view(&self, b: usize, h: usize) -> View {
@@ -92,8 +97,7 @@ pub fn forward(shape: Shape, qkv: &[f32], probs: &mut [f32], out: &mut [f32]) {
                 false,
                 1,
             );
-            let block =
-                std::slice::from_raw_parts_mut(probs_ptr.ptr().add(p.offset), t * t);
+            let block = std::slice::from_raw_parts_mut(probs_ptr.ptr().add(p.offset), t * t);
             causal_softmax(block, t, shape.scale);
             matmul_raw(
                 out_ptr.ptr(),
@@ -114,12 +118,7 @@ fn causal_softmax(scores: &mut [f32], t: usize, scale: f32) {
     for (i, row) in scores.chunks_exact_mut(t).enumerate() {
         let (visible, masked) = row.split_at_mut(i + 1);
         let max = visible.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-        let mut total = 0.0;
-        for v in visible.iter_mut() {
-            *v = fast_exp(scale * (*v - max));
-            total += *v;
-        }
-        let inv = 1.0 / total;
+        let inv = 1.0 / simd::exp_scaled(visible, scale, max);
         for v in visible.iter_mut() {
             *v *= inv;
         }
@@ -184,11 +183,8 @@ fn softmax_backward(d_probs: &mut [f32], probs: &[f32], t: usize, scale: f32) {
         .zip(probs.chunks_exact(t))
         .enumerate()
     {
-        let visible = i + 1;
-        let dot: f32 = d[..visible].iter().zip(&p[..visible]).map(|(a, b)| a * b).sum();
-        for (d, &p) in d[..visible].iter_mut().zip(&p[..visible]) {
-            *d = scale * p * (*d - dot);
-        }
-        d[visible..].fill(0.0);
+        let (visible, masked) = d.split_at_mut(i + 1);
+        simd::softmax_row_backward(visible, &p[..i + 1], scale);
+        masked.fill(0.0);
     }
 }

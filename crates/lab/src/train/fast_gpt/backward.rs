@@ -10,7 +10,11 @@ use super::layout::Layout;
 use super::Batch;
 
 /// Two disjoint mutable ranges of one buffer (`first` before `second`).
-fn two_mut(buffer: &mut [f32], first: Range<usize>, second: Range<usize>) -> (&mut [f32], &mut [f32]) {
+fn two_mut(
+    buffer: &mut [f32],
+    first: Range<usize>,
+    second: Range<usize>,
+) -> (&mut [f32], &mut [f32]) {
     assert!(first.end <= second.start);
     let (head, tail) = buffer.split_at_mut(second.start);
     (&mut head[first], &mut tail[..second.end - second.start])

@@ -178,7 +178,7 @@ pub fn add_column_sums(acc: &mut [f32], x: &[f32]) {
 /// the reduced argument (Cephes' expf coefficients) written with plain arithmetic so that
 /// loops over it vectorise, which `f32::exp` (a libm call) does not.
 #[inline(always)]
-pub fn fast_exp(x: f32) -> f32 {
+fn fast_exp(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     // ln 2 split in two so that `x - n ln 2` stays exact.
     const LN2_HI: f32 = 0.693_359_4;
@@ -380,7 +380,7 @@ pub fn cross_entropy(logits: &mut [f32], vocab: usize, targets: &[u32], scale: f
                 let target = target as usize;
                 let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
                 let target_logit = row[target];
-                let denominator = simd::exp_shifted(row, max);
+                let denominator = simd::exp_scaled(row, 1.0, max);
                 total += f64::from(max + denominator.ln() - target_logit);
                 let norm = scale / denominator;
                 for p in row.iter_mut() {
@@ -394,15 +394,27 @@ pub fn cross_entropy(logits: &mut [f32], vocab: usize, targets: &[u32], scale: f
     losses.iter().sum()
 }
 
-/// `row[i] = e^(row[i] - shift)`; returns their sum.
+/// `row[i] = e^(scale * (row[i] - shift))`; returns their sum.
 #[inline(always)]
-fn exp_shifted_body(row: &mut [f32], shift: f32) -> f32 {
+fn exp_scaled_body(row: &mut [f32], scale: f32, shift: f32) -> f32 {
     let mut total = 0.0;
     for v in row.iter_mut() {
-        *v = fast_exp(*v - shift);
+        *v = fast_exp(scale * (*v - shift));
         total += *v;
     }
     total
+}
+
+/// Softmax backward of one row: `d = scale * p * (d - sum(d * p))`.
+#[inline(always)]
+fn softmax_row_backward_body(d: &mut [f32], p: &[f32], scale: f32) {
+    let mut dot = 0.0;
+    for (&d, &p) in d.iter().zip(p) {
+        dot += d * p;
+    }
+    for (d, &p) in d.iter_mut().zip(p) {
+        *d = scale * p * (*d - dot);
+    }
 }
 
 /// The sum of `x` with eight partial sums, so that the loop vectorises.
@@ -418,8 +430,8 @@ pub fn sum(x: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + chunks.remainder().iter().sum::<f32>()
 }
 
-/// The hot loops compiled for AVX2 with FMA when the CPU has them (the crate's baseline
-/// target is SSE2), chosen once per call.
+/// The hot loops compiled for AVX-512 or AVX2 with FMA when the CPU has them (the crate's
+/// baseline target is SSE2), chosen at each call (feature detection is cached).
 pub mod simd {
     macro_rules! dispatch {
         ($(fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? => $body:ident;)*) => {$(
@@ -427,9 +439,18 @@ pub mod simd {
             pub fn $name($($arg: $ty),*) $(-> $ret)? {
                 #[cfg(target_arch = "x86_64")]
                 {
+                    #[target_feature(enable = "avx512f,avx2,fma")]
+                    fn widest($($arg: $ty),*) $(-> $ret)? {
+                        super::$body($($arg),*)
+                    }
                     #[target_feature(enable = "avx2,fma")]
                     fn wide($($arg: $ty),*) $(-> $ret)? {
                         super::$body($($arg),*)
+                    }
+                    if std::arch::is_x86_feature_detected!("avx512f") {
+                        // SAFETY: the CPU supports the features `widest` is compiled for
+                        // (AVX-512F implies AVX2 and FMA).
+                        return unsafe { widest($($arg),*) };
                     }
                     if std::arch::is_x86_feature_detected!("avx2")
                         && std::arch::is_x86_feature_detected!("fma")
@@ -446,7 +467,8 @@ pub mod simd {
     dispatch! {
         fn gelu_forward(x: &[f32], y: &mut [f32]) => gelu_forward_body;
         fn gelu_backward(x: &[f32], d: &mut [f32]) => gelu_backward_body;
-        fn exp_shifted(row: &mut [f32], shift: f32) -> f32 => exp_shifted_body;
+        fn exp_scaled(row: &mut [f32], scale: f32, shift: f32) -> f32 => exp_scaled_body;
+        fn softmax_row_backward(d: &mut [f32], p: &[f32], scale: f32) => softmax_row_backward_body;
         fn layer_norm_row(
             x: &[f32], weight: &[f32], bias: &[f32], eps: f32, y: &mut [f32], stat: &mut [f32; 2]
         ) => layer_norm_row_body;
@@ -494,7 +516,16 @@ mod tests {
         let b_t = [1.0, 0.0, -1.0, 2.0, 1.0, 0.0];
         let mut dst = [10.0f32; 8];
         let d = View::rows_at(1, 2, 2, 4);
-        matmul(&mut dst, d, &a, View::dense(2, 3), &b_t, View::dense(2, 3).t(), true, 1);
+        matmul(
+            &mut dst,
+            d,
+            &a,
+            View::dense(2, 3),
+            &b_t,
+            View::dense(2, 3).t(),
+            true,
+            1,
+        );
         // a @ b = [[-2, 4], [-2, 13]], added to 10.
         assert_eq!(dst, [10.0, 8.0, 14.0, 10.0, 10.0, 8.0, 23.0, 10.0]);
     }

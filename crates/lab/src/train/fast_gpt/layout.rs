@@ -77,9 +77,8 @@ impl Layout {
         let wpe = builder.push("wpe.weight", &[cfg.n_positions, c]);
         let blocks = (0..cfg.n_layer)
             .map(|i| {
-                let mut at = |suffix: &str, shape: &[usize]| {
-                    builder.push(&format!("h.{i}.{suffix}"), shape)
-                };
+                let mut at =
+                    |suffix: &str, shape: &[usize]| builder.push(&format!("h.{i}.{suffix}"), shape);
                 BlockOffsets {
                     ln_1_weight: at("ln_1.weight", &[c]),
                     ln_1_bias: at("ln_1.bias", &[c]),
@@ -161,7 +160,11 @@ impl Layout {
 
     /// The flat buffer of the named `tensors`, which must hold every parameter in its shape
     /// (extra tensors are ignored); `what` names the source in errors.
-    pub fn flatten(&self, tensors: &HashMap<String, Tensor>, what: &str) -> anyhow::Result<Vec<f32>> {
+    pub fn flatten(
+        &self,
+        tensors: &HashMap<String, Tensor>,
+        what: &str,
+    ) -> anyhow::Result<Vec<f32>> {
         let mut flat = vec![0f32; self.len];
         for e in &self.entries {
             let value = tensors
@@ -227,7 +230,9 @@ mod tests {
         }
         assert_eq!(total, layout.len());
         let flat: Vec<f32> = (0..layout.len()).map(|i| i as f32).collect();
-        let back = layout.flatten(&layout.tensors(&flat).unwrap(), "test").unwrap();
+        let back = layout
+            .flatten(&layout.tensors(&flat).unwrap(), "test")
+            .unwrap();
         assert_eq!(back, flat);
     }
 }

@@ -9,6 +9,7 @@
 //! - [`kernels`], [`attention`]: the numeric kernels.
 //! - `forward`, `backward`: the passes; `activations`: their buffers.
 //! - [`optimizer`]: AdamW with saveable moments.
+//! - [`speed`]: training throughput on random tokens (`motionglot bench train`).
 
 mod activations;
 pub mod attention;
@@ -17,6 +18,7 @@ mod forward;
 pub mod kernels;
 pub mod layout;
 pub mod optimizer;
+pub mod speed;
 
 use activations::{Activations, Scratch, Sizes};
 pub use layout::Layout;
@@ -48,7 +50,10 @@ impl Batch {
             anyhow::bail!("a batch needs {rows} > 0 inputs, targets and loss flags");
         }
         if self.inputs.len() != rows {
-            anyhow::bail!("the batch has {} inputs for {rows} positions", self.inputs.len());
+            anyhow::bail!(
+                "the batch has {} inputs for {rows} positions",
+                self.inputs.len()
+            );
         }
         if self.time > layout.positions {
             anyhow::bail!(
@@ -58,7 +63,11 @@ impl Batch {
             );
         }
         let vocab = layout.vocab as u32;
-        let out_of_range = self.inputs.iter().chain(&self.targets).find(|&&id| id >= vocab);
+        let out_of_range = self
+            .inputs
+            .iter()
+            .chain(&self.targets)
+            .find(|&&id| id >= vocab);
         if let Some(id) = out_of_range {
             anyhow::bail!("token id {id} is outside the vocabulary of {vocab}");
         }

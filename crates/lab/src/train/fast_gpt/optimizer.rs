@@ -87,7 +87,9 @@ mod tests {
     fn updates_equal_candle_nn_adamw() {
         let dev = Device::Cpu;
         let n = 1000;
-        let initial: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 - 50.0) / 40.0).collect();
+        let initial: Vec<f32> = (0..n)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 40.0)
+            .collect();
         let var = Var::from_vec(initial.clone(), n, &dev).unwrap();
         let params = AdamWParams {
             weight_decay: 0.1,

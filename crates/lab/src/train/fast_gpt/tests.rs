@@ -74,12 +74,15 @@ fn reference_loss(model: &Gpt2, batch: &Batch) -> Tensor {
     let dev = Device::Cpu;
     let inputs = Tensor::from_vec(batch.inputs.clone(), (batch.size, batch.time), &dev).unwrap();
     let targets = Tensor::from_vec(batch.targets.clone(), batch.rows(), &dev).unwrap();
-    let mask: Vec<f32> = batch.scored.iter().map(|&s| f32::from(u8::from(s))).collect();
+    let mask: Vec<f32> = batch
+        .scored
+        .iter()
+        .map(|&s| f32::from(u8::from(s)))
+        .collect();
     let mask = Tensor::from_vec(mask, batch.rows(), &dev).unwrap();
     let logits = model.forward_dense(&inputs).unwrap();
     let v = logits.dim(D::Minus1).unwrap();
-    let logp =
-        candle_nn::ops::log_softmax(&logits.reshape(((), v)).unwrap(), D::Minus1).unwrap();
+    let logp = candle_nn::ops::log_softmax(&logits.reshape(((), v)).unwrap(), D::Minus1).unwrap();
     let picked = logp
         .gather(&targets.unsqueeze(1).unwrap(), 1)
         .unwrap()
@@ -183,6 +186,10 @@ fn clipping_bounds_the_global_norm() {
         .unwrap();
     let before = engine.clip_gradients(1e-3).unwrap();
     assert!(before > 1e-3);
-    let after: f64 = engine.grads().iter().map(|&g| f64::from(g) * f64::from(g)).sum();
+    let after: f64 = engine
+        .grads()
+        .iter()
+        .map(|&g| f64::from(g) * f64::from(g))
+        .sum();
     assert!((after.sqrt() - 1e-3).abs() < 1e-6, "{}", after.sqrt());
 }
