@@ -58,6 +58,7 @@ impl View {
 }
 
 /// `dst (+)= a @ b` on `threads` threads (`accumulate` adds to what `dst` holds).
+#[allow(clippy::too_many_arguments)]
 pub fn matmul(
     dst: &mut [f32],
     d: View,
