@@ -1,6 +1,6 @@
 //! Training throughput of the engine on random tokens, measured the way the PyTorch
-//! reference script measures it (`../shared/bench/torch_train_speed.py` in the workspace's
-//! checkout): a few untimed steps, then full steps (forward, backward, clipping, AdamW).
+//! reference script measures it (`torch_train_speed.py` of the benchmark scripts):
+//! a few untimed steps, then full steps (forward, backward, clipping, AdamW).
 
 use std::time::Instant;
 
