@@ -133,7 +133,7 @@ enum Switch {
 
 pub fn run(args: ServeArgs) -> anyhow::Result<()> {
     if let Some(threads) = args.threads {
-        // candle's matmuls read this once, on first use.
+        // candle reads this on every op: setting it before the engine starts is enough.
         std::env::set_var("RAYON_NUM_THREADS", threads.max(1).to_string());
     }
     let bundle = Arc::new(ModelBundle::load_with_weights(

@@ -1,10 +1,13 @@
 //! Motion frames of one sample as soon as they are final, while its codes are still being
-//! generated: the VQ-VAE's windowed decode, then the embodiment's conversion.
+//! generated: the VQ-VAE's windowed decode, then the embodiment's conversion. A step's windowed
+//! decodes of all streams run as one VQ-VAE batch per embodiment ([`decode_due`]).
+
+use candle_core::Tensor;
 
 use super::generate::GenerateError;
 use crate::model::bundle::{ModelBundle, MotionTokenizer};
 use crate::model::template::OutputKind;
-use crate::model::vqvae::StreamingDecoder;
+use crate::model::vqvae::{decode_windows, DecodeWindow, StreamingDecoder};
 use crate::motion::human::{self, Pose};
 use crate::motion::robot::{self, BodyVelocity, Pose2, VelocityLimits};
 
@@ -45,6 +48,13 @@ enum Embodiment {
     Human { features: Vec<f32> },
 }
 
+/// The windowed decodes one stream needs before it can emit this step's frames.
+#[derive(Debug)]
+pub struct DueDecode {
+    kind: OutputKind,
+    windows: Vec<DecodeWindow>,
+}
+
 /// Each windowed decode recomputes the decoder's whole receptive field (about 45 tokens for
 /// T2M-GPT shapes) to release a few frames, so codes are decoded `interval` at a time.
 pub struct SampleStream {
@@ -54,6 +64,8 @@ pub struct SampleStream {
     embodiment: Embodiment,
     frames_sent: usize,
     fps: f32,
+    /// The motion has ended: the decoder goes once its last windows are accepted.
+    ended: bool,
 }
 
 impl SampleStream {
@@ -88,44 +100,80 @@ impl SampleStream {
             embodiment,
             frames_sent: 0,
             fps: bundle.config.motion.fps,
+            ended: false,
         })
     }
 
-    /// Adds one motion code; returns the frames that became final, once `interval` codes wait.
-    pub fn push(
+    /// Takes one step of the sample: its motion code, if it emitted one, and whether the motion
+    /// ended. Returns the decodes that [`Self::release`] needs, if frames became final: once
+    /// `interval` codes wait, and for everything left at the end.
+    pub fn advance(
+        &mut self,
+        code: Option<u32>,
+        ended: bool,
+    ) -> Result<Option<DueDecode>, GenerateError> {
+        let Some(decoder) = self.decoder.as_mut().filter(|_| !self.ended) else {
+            return Ok(None);
+        };
+        self.pending.extend(code);
+        let mut windows = Vec::new();
+        if self.pending.len() >= self.interval || ended {
+            decoder.append(&std::mem::take(&mut self.pending))?;
+            // At the end, the frames that the last codes made final are released on their own
+            // (the window of a stream that goes on), then the rest; the client gets one chunk.
+            let due = decoder.due_window();
+            let closing = ended
+                .then(|| decoder.closing_window(due.as_ref()))
+                .flatten();
+            windows.extend(due.into_iter().chain(closing));
+        }
+        self.ended = ended;
+        if ended && windows.is_empty() {
+            self.decoder = None;
+        }
+        Ok((!windows.is_empty()).then(|| DueDecode {
+            kind: self.kind(),
+            windows,
+        }))
+    }
+
+    /// Takes the decodes of `due` (from [`decode_due`]) and returns the frames that became
+    /// final.
+    pub fn release(
         &mut self,
         bundle: &ModelBundle,
-        code: u32,
+        due: DueDecode,
+        decoded: Vec<Tensor>,
     ) -> Result<Option<MotionChunk>, GenerateError> {
-        self.pending.push(code);
-        if self.pending.len() < self.interval {
-            return Ok(None);
-        }
         let Some(decoder) = self.decoder.as_mut() else {
             return Ok(None);
         };
-        let frames = decoder.push(&std::mem::take(&mut self.pending))?;
-        self.convert(bundle, frames)
+        let frames = due
+            .windows
+            .iter()
+            .zip(&decoded)
+            .map(|(window, decoded)| decoder.accept(window, decoded))
+            .collect::<Result<Vec<_>, _>>()?;
+        if self.ended {
+            self.decoder = None;
+        }
+        let mut chunk = None;
+        for frames in frames {
+            let next = self.convert(bundle, frames)?;
+            chunk = merge(chunk, next);
+        }
+        Ok(chunk)
     }
 
-    /// The motion ended: returns the remaining frames.
-    pub fn finish(&mut self, bundle: &ModelBundle) -> Result<Option<MotionChunk>, GenerateError> {
-        let Some(mut decoder) = self.decoder.take() else {
-            return Ok(None);
-        };
-        let released = decoder.push(&std::mem::take(&mut self.pending))?;
-        if decoder.codes_pushed() == 0 {
-            return Ok(None);
+    fn kind(&self) -> OutputKind {
+        match self.embodiment {
+            Embodiment::Robot { .. } => OutputKind::RobotMotion,
+            Embodiment::Human { .. } => OutputKind::HumanMotion,
         }
-        let frames = candle_core::Tensor::cat(&[released, decoder.finish()?], 0)?;
-        self.convert(bundle, frames)
     }
 
     fn tokenizer<'b>(&self, bundle: &'b ModelBundle) -> &'b MotionTokenizer {
-        match self.embodiment {
-            Embodiment::Robot { .. } => &bundle.robot,
-            Embodiment::Human { .. } => &bundle.human,
-        }
+        tokenizer(bundle, self.kind())
     }
 
     fn convert(
@@ -168,5 +216,232 @@ impl SampleStream {
         };
         self.frames_sent += chunk.frames();
         Ok(Some(chunk))
+    }
+}
+
+fn tokenizer(bundle: &ModelBundle, kind: OutputKind) -> &MotionTokenizer {
+    match kind {
+        OutputKind::HumanMotion => &bundle.human,
+        _ => &bundle.robot,
+    }
+}
+
+/// Decodes the windows of many streams (of any requests), one VQ-VAE call per embodiment and
+/// window length, and returns each stream's decodes in order. A stream's decodes are the same
+/// whatever else is decoded with it.
+pub fn decode_due(
+    bundle: &ModelBundle,
+    due: &[&DueDecode],
+) -> Result<Vec<Vec<Tensor>>, GenerateError> {
+    let mut decoded: Vec<Vec<Tensor>> = due
+        .iter()
+        .map(|d| Vec::with_capacity(d.windows.len()))
+        .collect();
+    for kind in [OutputKind::RobotMotion, OutputKind::HumanMotion] {
+        let members: Vec<(usize, &DecodeWindow)> = due
+            .iter()
+            .enumerate()
+            .filter(|(_, d)| d.kind == kind)
+            .flat_map(|(i, d)| d.windows.iter().map(move |w| (i, w)))
+            .collect();
+        if members.is_empty() {
+            continue;
+        }
+        let windows: Vec<&DecodeWindow> = members.iter().map(|(_, w)| *w).collect();
+        let frames = decode_windows(&tokenizer(bundle, kind).vqvae, &windows)?;
+        for ((i, _), frames) in members.iter().zip(frames) {
+            decoded[*i].push(frames);
+        }
+    }
+    Ok(decoded)
+}
+
+/// One chunk of two consecutive ones of a sample.
+fn merge(first: Option<MotionChunk>, second: Option<MotionChunk>) -> Option<MotionChunk> {
+    match (first, second) {
+        (
+            Some(MotionChunk::Robot {
+                start_frame,
+                mut velocities,
+                mut path,
+                mut clamped,
+            }),
+            Some(MotionChunk::Robot {
+                velocities: v2,
+                path: p2,
+                clamped: c2,
+                ..
+            }),
+        ) => {
+            velocities.extend(v2);
+            path.extend(p2);
+            clamped.extend(c2);
+            Some(MotionChunk::Robot {
+                start_frame,
+                velocities,
+                path,
+                clamped,
+            })
+        }
+        (
+            Some(MotionChunk::Human {
+                start_frame,
+                mut joints,
+            }),
+            Some(MotionChunk::Human { joints: j2, .. }),
+        ) => {
+            joints.extend(j2);
+            Some(MotionChunk::Human {
+                start_frame,
+                joints,
+            })
+        }
+        (a, b) => a.or(b),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::presets::{random_bundle, Preset};
+
+    fn bundle() -> (tempfile::TempDir, ModelBundle) {
+        let dir = tempfile::tempdir().unwrap();
+        let bundle = random_bundle(Preset::Tiny, 5)
+            .unwrap()
+            .write(dir.path())
+            .unwrap();
+        (dir, bundle)
+    }
+
+    /// One sample's steps: a code (or the end token: None) per step; the last step ends it.
+    struct Script {
+        kind: OutputKind,
+        steps: Vec<Option<u32>>,
+    }
+
+    fn scripts(bundle: &ModelBundle) -> Vec<Script> {
+        let codes = |n: usize, nb: usize, salt: usize| -> Vec<Option<u32>> {
+            (0..n).map(|i| Some(((i * 7 + salt) % nb) as u32)).collect()
+        };
+        let robot = bundle.robot.vqvae.config().nb_code;
+        let human = bundle.human.vqvae.config().nb_code;
+        let with_end = |mut steps: Vec<Option<u32>>| {
+            steps.push(None);
+            steps
+        };
+        vec![
+            // Ends with the end token, on its own step.
+            Script {
+                kind: OutputKind::RobotMotion,
+                steps: with_end(codes(37, robot, 1)),
+            },
+            // Ends at the length limit: its last code and its end in one step.
+            Script {
+                kind: OutputKind::RobotMotion,
+                steps: codes(30, robot, 3),
+            },
+            Script {
+                kind: OutputKind::RobotMotion,
+                steps: with_end(codes(9, robot, 5)),
+            },
+            Script {
+                kind: OutputKind::HumanMotion,
+                steps: with_end(codes(26, human, 2)),
+            },
+            Script {
+                kind: OutputKind::HumanMotion,
+                steps: codes(33, human, 4),
+            },
+        ]
+    }
+
+    /// Runs the scripts side by side, decoding each step's windows together or per stream.
+    fn run(bundle: &ModelBundle, together: bool) -> Vec<Vec<MotionChunk>> {
+        let scripts = scripts(bundle);
+        let mut streams: Vec<SampleStream> = scripts
+            .iter()
+            .map(|s| SampleStream::new(bundle, s.kind, 4, None).unwrap())
+            .collect();
+        let mut chunks = vec![Vec::new(); scripts.len()];
+        let longest = scripts.iter().map(|s| s.steps.len()).max().unwrap();
+        for step in 0..longest {
+            let mut due = Vec::new();
+            for (i, script) in scripts.iter().enumerate() {
+                let Some(&code) = script.steps.get(step) else {
+                    continue;
+                };
+                let ended = step + 1 == script.steps.len();
+                if let Some(d) = streams[i].advance(code, ended).unwrap() {
+                    due.push((i, d));
+                }
+            }
+            let decoded: Vec<Vec<Tensor>> = if together {
+                let all: Vec<&DueDecode> = due.iter().map(|(_, d)| d).collect();
+                decode_due(bundle, &all).unwrap()
+            } else {
+                due.iter()
+                    .map(|(_, d)| decode_due(bundle, &[d]).unwrap().remove(0))
+                    .collect()
+            };
+            for ((i, d), frames) in due.into_iter().zip(decoded) {
+                chunks[i].extend(streams[i].release(bundle, d, frames).unwrap());
+            }
+        }
+        chunks
+    }
+
+    #[test]
+    fn streams_decoded_together_emit_what_they_emit_alone() {
+        let (_dir, bundle) = bundle();
+        let together = run(&bundle, true);
+        let alone = run(&bundle, false);
+        // Exact equality: a stream's motion must not depend on what else shares the batch.
+        assert_eq!(together, alone);
+        let fpt = bundle.robot.vqvae.frames_per_token();
+        for (script, chunks) in scripts(&bundle).iter().zip(&together) {
+            let codes = script.steps.iter().flatten().count();
+            let frames: usize = chunks.iter().map(MotionChunk::frames).sum();
+            assert_eq!(frames, codes * fpt);
+            // Chunks follow one another without gaps.
+            let mut next = 0;
+            for chunk in chunks {
+                let start = match chunk {
+                    MotionChunk::Robot { start_frame, .. }
+                    | MotionChunk::Human { start_frame, .. } => *start_frame,
+                };
+                assert_eq!(start, next);
+                next += chunk.frames();
+            }
+        }
+    }
+
+    #[test]
+    fn a_streamed_robot_motion_matches_its_one_shot_decode() {
+        let (_dir, bundle) = bundle();
+        let script = &scripts(&bundle)[1];
+        let chunks = &run(&bundle, true)[1];
+        let codes: Vec<u32> = script.steps.iter().flatten().copied().collect();
+        let one_shot = bundle.robot.decode_batch(&[&codes]).unwrap().remove(0);
+        let flat = one_shot.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let expected = robot::velocities_from_flat(&flat).unwrap();
+        let streamed: Vec<BodyVelocity> = chunks
+            .iter()
+            .flat_map(|c| match c {
+                MotionChunk::Robot { velocities, .. } => velocities.clone(),
+                MotionChunk::Human { .. } => panic!("a robot stream sent human frames"),
+            })
+            .collect();
+        assert_eq!(streamed.len(), expected.len());
+        for (a, b) in streamed.iter().zip(&expected) {
+            let close = [
+                (a.forward, b.forward),
+                (a.left, b.left),
+                (a.yaw_rate, b.yaw_rate),
+            ]
+            .iter()
+            .all(|(x, y)| (x - y).abs() < 1e-4);
+            assert!(close, "{a:?} vs {b:?}");
+        }
     }
 }

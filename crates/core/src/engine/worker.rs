@@ -16,6 +16,8 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use candle_core::Tensor;
+
 use super::batcher::{
     ms, record_outcome, Delivery, EngineConfig, EngineError, EngineState, RequestStats, Sink,
 };
@@ -24,7 +26,7 @@ use super::generate::GenerateError;
 use super::output::{decode_finished, FinishOptions};
 use super::request::CheckedRequest;
 use super::stepper::{Checkpoint, Sequence, Stepper};
-use super::stream::{MotionChunk, SampleStream};
+use super::stream::{decode_due, DueDecode, SampleStream};
 use crate::model::bundle::ModelBundle;
 use crate::model::template::Task;
 
@@ -354,11 +356,12 @@ impl Worker {
 
     /// Reports the tokens of one step. `advanced` indexes the concatenated sequences of
     /// `running`.
-    fn report_step(&self, running: Vec<&mut Running>, advanced: &[(usize, u32)]) {
+    fn report_step(&self, mut running: Vec<&mut Running>, advanced: &[(usize, u32)]) {
         let now = Instant::now();
+        let mut due = Vec::with_capacity(running.len());
         let mut offset = 0;
         let mut advanced = advanced.iter().peekable();
-        for r in running {
+        for r in running.iter_mut() {
             let count = r.sequences.len();
             let mut mine = Vec::new();
             while let Some(&&(i, id)) = advanced.peek() {
@@ -369,36 +372,43 @@ impl Worker {
                 mine.push((i - offset, id));
             }
             offset += count;
-            if mine.is_empty() {
-                continue;
-            }
-            if r.first_token.is_none() {
+            if !mine.is_empty() && r.first_token.is_none() {
                 r.first_token = Some(now);
                 metrics::histogram!("motionglot_time_to_first_token_seconds")
                     .record(now.duration_since(r.queued.submitted).as_secs_f64());
             }
-            if r.queued.delivery.stream {
-                let streamed = catch_unwind(AssertUnwindSafe(|| {
-                    fault::trip(Phase::Stream, [r.seed()]);
-                    for &(sample, id) in &mine {
-                        self.stream_token(r, sample, id);
-                    }
-                }));
-                if streamed.is_err() {
-                    r.fail(EngineError::Internal(
-                        "streaming the motion panicked on this request".into(),
-                    ));
-                }
-            }
+            let streams = !mine.is_empty() && r.queued.delivery.stream;
+            due.push(if streams {
+                self.stream_tokens(r, &mine)
+            } else {
+                Vec::new()
+            });
         }
+        self.release_chunks(running, due);
     }
 
-    fn stream_token(&self, r: &mut Running, sample: usize, id: u32) {
+    /// Sends a request's new tokens and advances its motion streams; returns the windowed
+    /// decodes (by sample) that they need before their frames can go out.
+    fn stream_tokens(&self, r: &mut Running, mine: &[(usize, u32)]) -> Vec<(usize, DueDecode)> {
+        let streamed = catch_unwind(AssertUnwindSafe(|| {
+            fault::trip(Phase::Stream, [r.seed()]);
+            mine.iter()
+                .filter_map(|&(sample, id)| self.stream_token(r, sample, id))
+                .collect()
+        }));
+        streamed.unwrap_or_else(|_| {
+            r.fail(EngineError::Internal(
+                "streaming the motion panicked on this request".into(),
+            ));
+            Vec::new()
+        })
+    }
+
+    fn stream_token(&self, r: &mut Running, sample: usize, id: u32) -> Option<(usize, DueDecode)> {
         let template = &self.bundle.template;
         let seq = &r.sequences[sample];
-        let task = seq.task;
-        let layout = &template.layout;
         let ended = seq.is_finished();
+        let layout = &template.layout;
         let gait = template.gait_of(id);
         let code = [&layout.robot_motion, &layout.human_motion]
             .into_iter()
@@ -408,24 +418,69 @@ impl Worker {
                 .sink
                 .tokens(sample, gait, code.into_iter().collect());
         }
-        let Some(stream) = r.streams[sample].as_mut() else {
-            return;
-        };
-        let chunk = match code {
-            Some(code) if !ended => stream.push(&self.bundle, code),
-            Some(code) => stream.push(&self.bundle, code).and_then(|c| {
-                // A last code and the end of the motion in one step: emit both parts.
-                let rest = stream.finish(&self.bundle)?;
-                Ok(merge(c, rest))
-            }),
-            None if ended => stream.finish(&self.bundle),
-            None => Ok(None),
-        };
-        match chunk {
-            Ok(Some(chunk)) => r.queued.sink.chunk(sample, chunk),
-            Ok(None) => {}
+        match r.streams[sample].as_mut()?.advance(code, ended) {
+            Ok(due) => due.map(|due| (sample, due)),
             Err(e) => {
-                tracing::warn!(parent: &r.queued.span, task = %task, "streaming decode failed: {e}")
+                tracing::warn!(parent: &r.queued.span, task = %seq.task, "streaming decode failed: {e}");
+                None
+            }
+        }
+    }
+
+    /// Runs the windowed decodes of all streams of this step in shared VQ-VAE batches, then
+    /// sends every request its chunks. If the shared decode fails, each request decodes its
+    /// own streams, so that a failure stays with the request that causes it.
+    fn release_chunks(&self, running: Vec<&mut Running>, due: Vec<Vec<(usize, DueDecode)>>) {
+        if due.iter().all(Vec::is_empty) {
+            return;
+        }
+        let all: Vec<&DueDecode> = due.iter().flatten().map(|(_, d)| d).collect();
+        let shared = catch_unwind(AssertUnwindSafe(|| decode_due(&self.bundle, &all)));
+        let mut shared = shared.ok().and_then(Result::ok).map(Vec::into_iter);
+        for (r, due) in running.into_iter().zip(due) {
+            let decoded: Option<Vec<Vec<Tensor>>> = shared
+                .as_mut()
+                .map(|all| all.by_ref().take(due.len()).collect());
+            if due.is_empty() {
+                continue;
+            }
+            let released = catch_unwind(AssertUnwindSafe(|| {
+                self.release_streams(r, due, decoded);
+            }));
+            if released.is_err() {
+                r.fail(EngineError::Internal(
+                    "streaming the motion panicked on this request".into(),
+                ));
+            }
+        }
+    }
+
+    /// Emits one request's chunks from its streams' decodes (decoding them now if `decoded` is
+    /// None).
+    fn release_streams(
+        &self,
+        r: &mut Running,
+        due: Vec<(usize, DueDecode)>,
+        decoded: Option<Vec<Vec<Tensor>>>,
+    ) {
+        let mut decoded = decoded.map(Vec::into_iter);
+        for (sample, due) in due {
+            let frames = match decoded.as_mut() {
+                Some(all) => all
+                    .next()
+                    .ok_or_else(|| GenerateError::Invalid("a stream's decode is missing".into())),
+                None => decode_due(&self.bundle, &[&due]).map(|mut own| own.remove(0)),
+            };
+            let Some(stream) = r.streams[sample].as_mut() else {
+                continue;
+            };
+            match frames.and_then(|frames| stream.release(&self.bundle, due, frames)) {
+                Ok(Some(chunk)) => r.queued.sink.chunk(sample, chunk),
+                Ok(None) => {}
+                Err(e) => {
+                    let task = r.sequences[sample].task;
+                    tracing::warn!(parent: &r.queued.span, task = %task, "streaming decode failed: {e}")
+                }
             }
         }
     }
@@ -531,48 +586,5 @@ fn stats(r: &Running, now: Instant) -> RequestStats {
         queue_ms: ms(r.admitted.duration_since(q.submitted)),
         inference_ms: ms(now.duration_since(r.admitted)),
         total_ms: ms(now.duration_since(q.submitted)),
-    }
-}
-
-fn merge(first: Option<MotionChunk>, second: Option<MotionChunk>) -> Option<MotionChunk> {
-    match (first, second) {
-        (
-            Some(MotionChunk::Robot {
-                start_frame,
-                mut velocities,
-                mut path,
-                mut clamped,
-            }),
-            Some(MotionChunk::Robot {
-                velocities: v2,
-                path: p2,
-                clamped: c2,
-                ..
-            }),
-        ) => {
-            velocities.extend(v2);
-            path.extend(p2);
-            clamped.extend(c2);
-            Some(MotionChunk::Robot {
-                start_frame,
-                velocities,
-                path,
-                clamped,
-            })
-        }
-        (
-            Some(MotionChunk::Human {
-                start_frame,
-                mut joints,
-            }),
-            Some(MotionChunk::Human { joints: j2, .. }),
-        ) => {
-            joints.extend(j2);
-            Some(MotionChunk::Human {
-                start_frame,
-                joints,
-            })
-        }
-        (a, b) => a.or(b),
     }
 }

@@ -11,6 +11,8 @@ pub enum VqVaeError {
     Candle(#[from] candle_core::Error),
     #[error("invalid VQ-VAE config: {0}")]
     Config(String),
+    #[error("a decode window for frames from {start} on reached a stream at frame {emitted}")]
+    WindowOutOfOrder { start: usize, emitted: usize },
     #[error("cannot read {path}: {source}")]
     Io {
         path: PathBuf,

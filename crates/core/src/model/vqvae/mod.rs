@@ -34,7 +34,7 @@ pub use config::{Activation, TensorSpec, VqVaeConfig};
 pub use error::VqVaeError;
 pub use normalizer::Normalizer;
 pub use reach::DecoderReach;
-pub use streaming::StreamingDecoder;
+pub use streaming::{decode_windows, DecodeWindow, StreamingDecoder};
 
 /// Result of every fallible operation of this module.
 pub type Result<T, E = VqVaeError> = std::result::Result<T, E>;
