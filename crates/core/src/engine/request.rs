@@ -527,7 +527,7 @@ fn check_bounded(
     match values
         .into_iter()
         .enumerate()
-        .find(|(_, v)| !(v.abs() <= bound))
+        .find(|(_, v)| !v.is_finite() || v.abs() > bound)
     {
         Some((i, v)) => Err(invalid(format!(
             "{field}: value {i} is {v}; values must be finite and within ±{bound}"
