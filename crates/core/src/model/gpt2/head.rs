@@ -3,7 +3,8 @@
 use candle_core::quantized::{GgmlDType, QMatMul};
 use candle_core::{Module, Tensor};
 
-use super::layers::quantize_rows;
+use super::int8::{Activation, Q8Matrix};
+use super::layers::{quantize_rows, QuantizedRows};
 use super::GptError;
 
 /// An output projection to vocabulary logits: the whole head or some of its rows.
@@ -13,6 +14,8 @@ pub(super) enum Projection {
     Float(Tensor),
     /// `[rows, n_embd]` in ggml blocks.
     Quantized(QMatMul),
+    /// `[rows, n_embd]` in q8_0 panels.
+    Int8(Q8Matrix),
 }
 
 impl Projection {
@@ -20,8 +23,10 @@ impl Projection {
     /// width allows it.
     pub(super) fn new(rows: &Tensor, format: Option<GgmlDType>) -> candle_core::Result<Self> {
         if let Some(format) = format {
-            if let Some(q) = quantize_rows(rows, format)? {
-                return Ok(Projection::Quantized(q));
+            match quantize_rows(rows, format)? {
+                Some(QuantizedRows::Int8(q)) => return Ok(Projection::Int8(q)),
+                Some(QuantizedRows::Ggml(q)) => return Ok(Projection::Quantized(q)),
+                None => {}
             }
         }
         Ok(Projection::Float(rows.t()?.contiguous()?))
@@ -31,6 +36,7 @@ impl Projection {
         match self {
             Projection::Float(w) => hidden.matmul(w),
             Projection::Quantized(q) => q.forward(hidden),
+            Projection::Int8(q) => q.forward(hidden, None, Activation::Identity),
         }
     }
 }

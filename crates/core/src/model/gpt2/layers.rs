@@ -4,12 +4,14 @@ use candle_core::quantized::{GgmlDType, QMatMul, QTensor};
 use candle_core::{DType, Module, Tensor};
 use candle_nn::{LayerNorm, VarBuilder};
 
+use super::gelu::FastGelu;
+use super::int8::{Activation, Q8Matrix};
 use super::Config;
 
 /// A dense layer. Float weights are stored the way HF's `Conv1D` stores them, `[in, out]`, so
 /// `x @ w` needs no transpose (f16 halves the bytes but candle's f16 matmul is slow at large
-/// batches); quantized weights are stored `[out, in]` in ggml blocks, which candle multiplies
-/// with int8 dot products. Activations stay f32 either way.
+/// batches); quantized weights are stored `[out, in]` in blocks: q8_0 in the panels of
+/// [`Q8Matrix`], other ggml formats as candle's `QMatMul`. Activations stay f32 either way.
 #[derive(Debug, Clone)]
 pub(super) struct Conv1D {
     weight: DenseWeight,
@@ -20,6 +22,8 @@ pub(super) struct Conv1D {
 enum DenseWeight {
     Float(Tensor),
     Quantized(QMatMul),
+    /// With the bias, which the int8 product adds as it stores each output.
+    Int8(Q8Matrix, Vec<f32>),
 }
 
 impl Conv1D {
@@ -36,7 +40,8 @@ impl Conv1D {
             return Ok(self.clone());
         };
         let weight = match quantize_rows(&weight.t()?, format)? {
-            Some(q) => DenseWeight::Quantized(q),
+            Some(QuantizedRows::Int8(q)) => DenseWeight::Int8(q, self.bias.to_vec1::<f32>()?),
+            Some(QuantizedRows::Ggml(q)) => DenseWeight::Quantized(q),
             None => self.weight.clone(),
         };
         Ok(Self {
@@ -46,19 +51,45 @@ impl Conv1D {
     }
 }
 
-/// `rows` `[out, in]` as a quantized matmul, or None when `in` is not a multiple of the
-/// format's block size.
+/// Weight rows quantized for a matmul: q8_0 by the int8 kernels here, other formats by candle.
+pub(super) enum QuantizedRows {
+    Int8(Q8Matrix),
+    Ggml(QMatMul),
+}
+
+/// `rows` `[out, in]` quantized, or None when `in` is not a multiple of the format's block size.
 pub(super) fn quantize_rows(
     rows: &Tensor,
     format: GgmlDType,
-) -> candle_core::Result<Option<QMatMul>> {
+) -> candle_core::Result<Option<QuantizedRows>> {
     if !rows.dim(1)?.is_multiple_of(format.block_size()) {
         return Ok(None);
     }
+    if format == GgmlDType::Q8_0 {
+        return Ok(Q8Matrix::from_tensor(rows)?.map(QuantizedRows::Int8));
+    }
     let rows = rows.to_dtype(DType::F32)?.contiguous()?;
-    Ok(Some(QMatMul::from_qtensor(QTensor::quantize(
-        &rows, format,
-    )?)?))
+    let q = QMatMul::from_qtensor(QTensor::quantize(&rows, format)?)?;
+    Ok(Some(QuantizedRows::Ggml(q)))
+}
+
+impl Conv1D {
+    /// The layer followed by `activation`, for inference: GELU is the vectorised one of
+    /// [`FastGelu`], fused into the int8 product's stores when the weights are q8_0.
+    pub(super) fn forward_then(
+        &self,
+        x: &Tensor,
+        activation: Activation,
+    ) -> candle_core::Result<Tensor> {
+        if let DenseWeight::Int8(q, bias) = &self.weight {
+            return q.forward(x, Some(bias), activation);
+        }
+        let y = self.forward(x)?;
+        match activation {
+            Activation::Identity => Ok(y),
+            Activation::Gelu => y.apply_op1_no_bwd(&FastGelu),
+        }
+    }
 }
 
 impl Module for Conv1D {
@@ -66,6 +97,7 @@ impl Module for Conv1D {
         let y = match &self.weight {
             DenseWeight::Float(w) => x.to_dtype(w.dtype())?.matmul(w)?.to_dtype(DType::F32)?,
             DenseWeight::Quantized(q) => q.forward(x)?,
+            DenseWeight::Int8(q, bias) => return q.forward(x, Some(bias), Activation::Identity),
         };
         y.broadcast_add(&self.bias)
     }

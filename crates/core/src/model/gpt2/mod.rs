@@ -13,7 +13,9 @@
 
 mod attention;
 mod dense;
+mod gelu;
 mod head;
+mod int8;
 mod layers;
 
 use candle_core::{DType, Device, Module, Tensor};
@@ -28,6 +30,7 @@ pub use head::HeadRows;
 
 use candle_core::quantized::GgmlDType;
 use head::Projection;
+use int8::Activation;
 
 /// How the weights of the dense layers and the LM head are stored. F32 is the reference (HF
 /// parity); the quantized formats read 4-8x fewer bytes per decode step.
@@ -367,10 +370,10 @@ impl Gpt2 {
         let qkv = block.c_attn.forward(&block.ln_1.forward(hidden)?)?;
         let attended = attend_new_tokens(&self.config, &qkv, layer, batch, &self.device)?;
         let hidden = (hidden + block.attn_proj.forward(&attended)?)?;
-        let mlp = block
-            .mlp_proj
-            .forward(&block.c_fc.forward(&block.ln_2.forward(&hidden)?)?.gelu()?)?;
-        hidden + mlp
+        let inner = block
+            .c_fc
+            .forward_then(&block.ln_2.forward(&hidden)?, Activation::Gelu)?;
+        hidden + block.mlp_proj.forward(&inner)?
     }
 }
 

@@ -1,0 +1,87 @@
+//! The AVX-512 VNNI microkernel: `vpdpbusd` multiplies the packed (offset, unsigned) weight bytes
+//! of 16 columns by four broadcast signed activation bytes and sums each group of four into
+//! the column's 32-bit lane, two registers covering a panel's 32 columns. Each weight register
+//! serves every row of the tile.
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+#[cfg(target_arch = "x86_64")]
+use super::{for_each_row_tile, PanelJob, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES};
+
+#[cfg(target_arch = "x86_64")]
+pub(super) fn available() -> bool {
+    is_x86_feature_detected!("avx512f")
+        && is_x86_feature_detected!("avx512bw")
+        && is_x86_feature_detected!("avx512vnni")
+}
+
+/// # Safety
+/// The CPU must have the features checked by [`available`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+pub(super) unsafe fn panel(job: &PanelJob<'_>, panel: usize) {
+    for_each_row_tile!(job.activations.rows, |row, ROWS| {
+        let mut tile = tile::<ROWS>(job, panel, row);
+        job.store(&mut tile, row, panel);
+    });
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn tile<const ROWS: usize>(job: &PanelJob<'_>, panel: usize, row: usize) -> [[f32; PANEL]; ROWS] {
+    let (weights, scales) = (
+        job.weights.panel_weights(panel),
+        job.weights.panel_scales(panel),
+    );
+    let acts = job.activations;
+    let mut sums = [[_mm512_setzero_ps(); 2]; ROWS];
+    for block in 0..job.weights.blocks {
+        let block_weights = &weights[block * PANEL_BLOCK_BYTES..][..PANEL_BLOCK_BYTES];
+        let mut dots = [[_mm512_setzero_si512(); 2]; ROWS];
+        for r in 0..ROWS {
+            let offset = _mm512_set1_epi32(acts.offset(row + r, block));
+            dots[r] = [offset, offset];
+        }
+        for group in 0..GROUPS_PER_BLOCK {
+            let bytes = &block_weights[group * PANEL * GROUP..][..PANEL * GROUP];
+            // SAFETY: `bytes` holds 128 bytes, two unaligned 64-byte loads.
+            let (low, high) = unsafe {
+                (
+                    _mm512_loadu_si512(bytes.as_ptr().cast()),
+                    _mm512_loadu_si512(bytes.as_ptr().add(64).cast()),
+                )
+            };
+            for r in 0..ROWS {
+                let a = _mm512_set1_epi32(acts.group_lane(row + r, block, group));
+                dots[r][0] = _mm512_dpbusd_epi32(dots[r][0], low, a);
+                dots[r][1] = _mm512_dpbusd_epi32(dots[r][1], high, a);
+            }
+        }
+        let block_scales = &scales[block * PANEL..][..PANEL];
+        // SAFETY: `block_scales` holds 32 f16 values, two unaligned 32-byte loads.
+        let column_scales = unsafe {
+            [
+                _mm512_cvtph_ps(_mm256_loadu_si256(block_scales.as_ptr().cast())),
+                _mm512_cvtph_ps(_mm256_loadu_si256(block_scales.as_ptr().add(16).cast())),
+            ]
+        };
+        for r in 0..ROWS {
+            let row_scale = _mm512_set1_ps(acts.scale(row + r, block));
+            for half in 0..2 {
+                let scale = _mm512_mul_ps(column_scales[half], row_scale);
+                let dot = _mm512_cvtepi32_ps(dots[r][half]);
+                sums[r][half] = _mm512_fmadd_ps(dot, scale, sums[r][half]);
+            }
+        }
+    }
+    let mut tile = [[0f32; PANEL]; ROWS];
+    for r in 0..ROWS {
+        // SAFETY: each row of `tile` holds 32 f32, two unaligned 64-byte stores.
+        unsafe {
+            _mm512_storeu_ps(tile[r].as_mut_ptr(), sums[r][0]);
+            _mm512_storeu_ps(tile[r].as_mut_ptr().add(16), sums[r][1]);
+        }
+    }
+    tile
+}
