@@ -3,6 +3,7 @@
 
 use candle_core::{Device, Tensor};
 
+use super::parallel::for_each_row;
 use super::Config;
 
 /// Keys and values of one layer of one sequence, `[len, n_embd]` row-major (heads side by side).
@@ -73,9 +74,11 @@ pub(super) fn attend_new_tokens(
     } else {
         1.0
     };
-    let mut out = vec![0f32; rows * c];
+    // Appending is cheap and mutates the caches; the attention itself then reads them only,
+    // one independent row at a time, on every thread.
+    let mut queries = Vec::with_capacity(rows);
     let mut row = 0;
-    for step in batch.iter_mut() {
+    for (s, step) in batch.iter_mut().enumerate() {
         let past = step.cache.len;
         let cache = &mut step.cache.layers[layer];
         cache.keys.truncate(past * c);
@@ -86,21 +89,17 @@ pub(super) fn attend_new_tokens(
             cache
                 .values
                 .extend_from_slice(&qkv[base + 2 * c..base + 3 * c]);
-        }
-        for i in 0..step.tokens.len() {
-            let r = row + i;
-            let query = &qkv[r * 3 * c..r * 3 * c + c];
-            attend(
-                cfg,
-                query,
-                cache,
-                past + i + 1,
-                scale,
-                &mut out[r * c..(r + 1) * c],
-            );
+            queries.push((s, past + r - row + 1));
         }
         row += step.tokens.len();
     }
+    let caches: Vec<&LayerCache> = batch.iter().map(|s| &s.cache.layers[layer]).collect();
+    let mut out = vec![0f32; rows * c];
+    for_each_row(&mut out, c, |r, out| {
+        let (s, visible) = queries[r];
+        let query = &qkv[r * 3 * c..r * 3 * c + c];
+        attend(cfg, query, caches[s], visible, scale, out);
+    });
     Tensor::from_vec(out, (rows, c), device)
 }
 

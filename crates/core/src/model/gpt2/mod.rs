@@ -17,6 +17,7 @@ mod gelu;
 mod head;
 mod int8;
 mod layers;
+mod parallel;
 
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{LayerNorm, VarBuilder};
@@ -205,6 +206,22 @@ impl Gpt2 {
     /// Loads weights named as in an HF checkpoint, with or without the `transformer.` prefix
     /// (the attention-mask buffers `attn.bias` / `attn.masked_bias` are simply never read).
     pub fn load(vb: VarBuilder, cfg: &Config) -> Result<Self, GptError> {
+        Self::load_quantized(vb, cfg, None)
+    }
+
+    /// Loads the weights in the given storage (see [`Weights`]); `vb` must hand out the dense
+    /// weights in `weights.load_dtype()`.
+    pub fn load_as(vb: VarBuilder, cfg: &Config, weights: Weights) -> Result<Self, GptError> {
+        Self::load_quantized(vb, cfg, weights.quantization())
+    }
+
+    /// Quantizes each layer as it is loaded, so that no float copy of a quantized weight is
+    /// prepared for nothing (the float head alone is a 150 MB transpose for GPT-2 small).
+    fn load_quantized(
+        vb: VarBuilder,
+        cfg: &Config,
+        quantization: Option<GgmlDType>,
+    ) -> Result<Self, GptError> {
         cfg.validate()?;
         let device = vb.device().clone();
         let body = if vb.contains_tensor("transformer.wte.weight") {
@@ -219,7 +236,13 @@ impl Gpt2 {
             .get((cfg.n_positions, cfg.n_embd), "wpe.weight")?
             .to_dtype(DType::F32)?;
         let blocks = (0..cfg.n_layer)
-            .map(|i| Block::load(body.pp(format!("h.{i}")), cfg))
+            .map(|i| {
+                let block = Block::load(body.pp(format!("h.{i}")), cfg)?;
+                match quantization {
+                    Some(format) => block.quantized(format),
+                    None => Ok(block),
+                }
+            })
             .collect::<candle_core::Result<Vec<_>>>()?;
         let ln_f = layer_norm(body.pp("ln_f"), cfg.n_embd, cfg.layer_norm_epsilon)?;
         let lm_head = if !cfg.tie_word_embeddings && vb.contains_tensor("lm_head.weight") {
@@ -233,22 +256,12 @@ impl Gpt2 {
             wpe,
             blocks,
             ln_f,
-            head: Projection::new(&lm_head, None)?,
+            head: Projection::new(&lm_head, quantization)?,
             lm_head,
-            quantization: None,
+            quantization,
             config: cfg.clone(),
             device,
         })
-    }
-
-    /// Loads the weights in the given storage (see [`Weights`]); `vb` must hand out the dense
-    /// weights in `weights.load_dtype()`.
-    pub fn load_as(vb: VarBuilder, cfg: &Config, weights: Weights) -> Result<Self, GptError> {
-        let model = Self::load(vb, cfg)?;
-        match weights.quantization() {
-            Some(format) => model.quantized(format),
-            None => Ok(model),
-        }
     }
 
     /// The same model with its dense layers and LM head quantized to a ggml format (inference

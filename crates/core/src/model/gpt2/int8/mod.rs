@@ -529,4 +529,55 @@ mod tests {
         }
         assert_eq!(quantize_block(&[0.0; BLOCK]), (0.0, [0; BLOCK]));
     }
+
+    /// Candle's q8_0 `QMatMul` against this product on the dense shapes of a GPT-2 small decode
+    /// step, interleaved in one process so that a busy machine slows both alike; prints the
+    /// fastest of several runs of each. `cargo test --release -p motionglot-core --lib
+    /// int8_against_candle -- --ignored --nocapture`
+    #[test]
+    #[ignore = "timing, not a check"]
+    fn int8_against_candle() {
+        use candle_core::quantized::{GgmlDType, QMatMul, QTensor};
+        use candle_core::Module;
+        use std::time::Instant;
+        // (outputs, depth, layers using it): qkv, attention out, MLP in, MLP out, LM head.
+        let shapes = [
+            (2304, 768, 12),
+            (768, 768, 12),
+            (3072, 768, 12),
+            (768, 3072, 12),
+        ];
+        let shapes = shapes.into_iter().chain([(51694, 768, 1)]);
+        let fastest = |f: &dyn Fn()| {
+            (0..9)
+                .map(|_| {
+                    let start = Instant::now();
+                    f();
+                    start.elapsed().as_secs_f64() * 1e3
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let mut step = std::collections::BTreeMap::<usize, (f64, f64)>::new();
+        for (outputs, depth, layers) in shapes {
+            let w = random_floats(outputs * depth, 8);
+            let wt = Tensor::from_vec(w.clone(), (outputs, depth), &Device::Cpu).unwrap();
+            let candle =
+                QMatMul::from_qtensor(QTensor::quantize(&wt, GgmlDType::Q8_0).unwrap()).unwrap();
+            let ours = Q8Matrix::quantize(&w, outputs, depth).unwrap();
+            for rows in [1, 8, 32] {
+                let x =
+                    Tensor::from_vec(random_floats(rows * depth, 9), (rows, depth), &Device::Cpu)
+                        .unwrap();
+                let theirs = fastest(&|| drop(candle.forward(&x).unwrap()));
+                let mine = fastest(&|| drop(ours.forward(&x, None, Activation::Identity).unwrap()));
+                println!("{outputs}x{depth} rows {rows}: candle {theirs:.3} ms, int8 {mine:.3} ms");
+                let total = step.entry(rows).or_default();
+                total.0 += theirs * layers as f64;
+                total.1 += mine * layers as f64;
+            }
+        }
+        for (rows, (theirs, mine)) in step {
+            println!("one step, batch {rows}: candle {theirs:.1} ms, int8 {mine:.1} ms");
+        }
+    }
 }
