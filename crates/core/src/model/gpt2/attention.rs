@@ -104,6 +104,8 @@ pub(super) fn attend_new_tokens(
 }
 
 /// Softmax attention of one query row (all heads) over the first `visible` cached positions.
+/// The cache is walked position by position, all heads at once, so that both passes read it
+/// front to back (per head it would be a 256-byte read every `n_embd` floats).
 fn attend(
     cfg: &Config,
     query: &[f32],
@@ -113,24 +115,31 @@ fn attend(
     out: &mut [f32],
 ) {
     let (c, d) = (cfg.n_embd, cfg.head_dim());
-    let mut scores = vec![0f32; visible];
-    for h in 0..cfg.n_head {
-        let q = &query[h * d..(h + 1) * d];
-        let mut max = f32::NEG_INFINITY;
-        for (t, score) in scores.iter_mut().enumerate() {
-            let k = &cache.keys[t * c + h * d..t * c + (h + 1) * d];
-            *score = dot(q, k) * scale;
-            max = max.max(*score);
+    // Scores of head h at position t are at h * visible + t.
+    let mut scores = vec![0f32; cfg.n_head * visible];
+    for (t, key) in cache.keys.chunks_exact(c).take(visible).enumerate() {
+        for (h, (q, k)) in query.chunks_exact(d).zip(key.chunks_exact(d)).enumerate() {
+            scores[h * visible + t] = dot(q, k) * scale;
         }
+    }
+    for head_scores in scores.chunks_exact_mut(visible) {
+        let max = head_scores.iter().fold(f32::NEG_INFINITY, |m, &s| m.max(s));
         let mut total = 0.0;
-        for score in scores.iter_mut() {
+        for score in head_scores.iter_mut() {
             *score = (*score - max).exp();
             total += *score;
         }
-        let o = &mut out[h * d..(h + 1) * d];
-        for (t, &p) in scores.iter().enumerate() {
-            let v = &cache.values[t * c + h * d..t * c + (h + 1) * d];
-            let w = p / total;
+        for score in head_scores.iter_mut() {
+            *score /= total;
+        }
+    }
+    for (t, value) in cache.values.chunks_exact(c).take(visible).enumerate() {
+        for (h, (o, v)) in out
+            .chunks_exact_mut(d)
+            .zip(value.chunks_exact(d))
+            .enumerate()
+        {
+            let w = scores[h * visible + t];
             for (acc, &x) in o.iter_mut().zip(v) {
                 *acc += w * x;
             }

@@ -63,11 +63,11 @@ fn columns<const ROWS: usize>(
                     _mm256_cvtepu8_epi16(_mm_loadu_si128(bytes.as_ptr().add(16).cast())),
                 )
             };
-            for r in 0..ROWS {
+            for (r, pair) in pairs.iter_mut().enumerate() {
                 let a = acts.group_lane(row + r, block, group);
                 let a = _mm256_cvtepi8_epi16(_mm_set1_epi32(a));
-                pairs[r][0] = _mm256_add_epi32(pairs[r][0], _mm256_madd_epi16(low, a));
-                pairs[r][1] = _mm256_add_epi32(pairs[r][1], _mm256_madd_epi16(high, a));
+                pair[0] = _mm256_add_epi32(pair[0], _mm256_madd_epi16(low, a));
+                pair[1] = _mm256_add_epi32(pair[1], _mm256_madd_epi16(high, a));
             }
         }
         let block_scales = &scales[block * PANEL + chunk * CHUNK..][..CHUNK];

@@ -38,11 +38,10 @@ fn tile<const ROWS: usize>(job: &PanelJob<'_>, panel: usize, row: usize) -> [[f3
     let mut sums = [[_mm512_setzero_ps(); 2]; ROWS];
     for block in 0..job.weights.blocks {
         let block_weights = &weights[block * PANEL_BLOCK_BYTES..][..PANEL_BLOCK_BYTES];
-        let mut dots = [[_mm512_setzero_si512(); 2]; ROWS];
-        for r in 0..ROWS {
+        let mut dots: [[__m512i; 2]; ROWS] = std::array::from_fn(|r| {
             let offset = _mm512_set1_epi32(acts.offset(row + r, block));
-            dots[r] = [offset, offset];
-        }
+            [offset, offset]
+        });
         for group in 0..GROUPS_PER_BLOCK {
             let bytes = &block_weights[group * PANEL * GROUP..][..PANEL * GROUP];
             // SAFETY: `bytes` holds 128 bytes, two unaligned 64-byte loads.
@@ -52,10 +51,10 @@ fn tile<const ROWS: usize>(job: &PanelJob<'_>, panel: usize, row: usize) -> [[f3
                     _mm512_loadu_si512(bytes.as_ptr().add(64).cast()),
                 )
             };
-            for r in 0..ROWS {
+            for (r, dot) in dots.iter_mut().enumerate() {
                 let a = _mm512_set1_epi32(acts.group_lane(row + r, block, group));
-                dots[r][0] = _mm512_dpbusd_epi32(dots[r][0], low, a);
-                dots[r][1] = _mm512_dpbusd_epi32(dots[r][1], high, a);
+                dot[0] = _mm512_dpbusd_epi32(dot[0], low, a);
+                dot[1] = _mm512_dpbusd_epi32(dot[1], high, a);
             }
         }
         let block_scales = &scales[block * PANEL..][..PANEL];

@@ -12,6 +12,8 @@ mod avx2;
 mod avx512;
 mod scalar;
 
+use std::mem::MaybeUninit;
+
 use candle_core::{CpuStorage, Device, Storage, Tensor};
 
 use super::gelu::gelu_in_place;
@@ -239,27 +241,33 @@ impl Q8Matrix {
             candle_core::bail!("q8 matmul: input width {depth}, weights {}", self.depth());
         }
         let activations = with_f32_contents(x, |xs| Q8Rows::quantize(xs, rows, self.blocks))?;
-        let mut out = vec![0f32; rows * self.outputs];
-        self.matmul(&activations, bias, activation, Isa::detect(), &mut out);
+        // Not zeroed first: the product writes every element (a 32 x 51694 head output is
+        // 6.6 MB of memset per step otherwise).
+        let len = rows * self.outputs;
+        let mut out = Vec::with_capacity(len);
+        let spare = &mut out.spare_capacity_mut()[..len];
+        self.matmul(&activations, bias, activation, Isa::detect(), spare);
+        // SAFETY: `matmul` has written all `len` elements.
+        unsafe { out.set_len(len) };
         Tensor::from_vec(out, (rows, self.outputs), &Device::Cpu)
     }
 
-    /// Writes `activations @ self^T (+ bias)` through `activation` into `out` `[rows, outputs]`,
-    /// panels shared out over candle's CPU threads.
+    /// Writes `activations @ self^T (+ bias)` through `activation` into every element of `out`
+    /// `[rows, outputs]`, panels shared out over candle's CPU threads.
     fn matmul(
         &self,
         activations: &Q8Rows,
         bias: Option<&[f32]>,
         activation: Activation,
         isa: Isa,
-        out: &mut [f32],
+        out: &mut [MaybeUninit<f32>],
     ) {
         assert_eq!(activations.blocks, self.blocks);
         assert_eq!(out.len(), activations.rows * self.outputs);
         if let Some(bias) = bias {
             assert_eq!(bias.len(), self.outputs);
         }
-        let output = OutputPtr(out.as_mut_ptr());
+        let output = OutputPtr(out.as_mut_ptr().cast());
         let job = PanelJob {
             weights: self,
             activations,
@@ -415,6 +423,22 @@ mod tests {
         (0..len).map(|_| rng.random_range(-2.0..2.0)).collect()
     }
 
+    /// `matmul` into a buffer of NaNs, so that an element it missed shows.
+    fn product(
+        matrix: &Q8Matrix,
+        activations: &Q8Rows,
+        bias: Option<&[f32]>,
+        activation: Activation,
+        isa: Isa,
+    ) -> Vec<f32> {
+        let mut out = vec![MaybeUninit::new(f32::NAN); activations.rows * matrix.outputs];
+        matrix.matmul(activations, bias, activation, isa, &mut out);
+        // SAFETY: every element was initialised (with NaN, then by `matmul`).
+        out.into_iter()
+            .map(|x| unsafe { x.assume_init() })
+            .collect()
+    }
+
     /// Activation rows with the given values and every scale 1.
     fn unit_rows(values: Vec<i8>, rows: usize, blocks: usize) -> Q8Rows {
         let offsets = values
@@ -452,8 +476,7 @@ mod tests {
                 })
                 .collect();
             for isa in Isa::all_available() {
-                let mut out = vec![f32::NAN; rows * outputs];
-                matrix.matmul(&activations, None, Activation::Identity, isa, &mut out);
+                let out = product(&matrix, &activations, None, Activation::Identity, isa);
                 assert_eq!(out, expected, "{isa:?} rows {rows} outputs {outputs}");
             }
         }
@@ -467,17 +490,11 @@ mod tests {
             let x = random_floats(rows * depth, 4);
             let activations = Q8Rows::quantize(&x, rows, depth / BLOCK);
             let bias = random_floats(outputs, 5);
-            let mut expected = vec![0f32; rows * outputs];
-            matrix.matmul(
-                &activations,
-                Some(&bias),
-                Activation::Gelu,
-                Isa::Scalar,
-                &mut expected,
-            );
+            let bias = Some(bias.as_slice());
+            let expected = product(&matrix, &activations, bias, Activation::Gelu, Isa::Scalar);
+            assert!(expected.iter().all(|x| x.is_finite()));
             for isa in Isa::all_available() {
-                let mut out = vec![f32::NAN; rows * outputs];
-                matrix.matmul(&activations, Some(&bias), Activation::Gelu, isa, &mut out);
+                let out = product(&matrix, &activations, bias, Activation::Gelu, isa);
                 let same = out
                     .iter()
                     .zip(&expected)
