@@ -3,6 +3,7 @@
 
 use candle_core::{Device, Tensor};
 
+use super::parallel::for_each_row;
 use super::Config;
 
 /// Keys and values of one layer of one sequence, `[len, n_embd]` row-major (heads side by side).
@@ -73,9 +74,11 @@ pub(super) fn attend_new_tokens(
     } else {
         1.0
     };
-    let mut out = vec![0f32; rows * c];
+    // Appending is cheap and mutates the caches; the attention itself then reads them only,
+    // one independent row at a time, on every thread.
+    let mut queries = Vec::with_capacity(rows);
     let mut row = 0;
-    for step in batch.iter_mut() {
+    for (s, step) in batch.iter_mut().enumerate() {
         let past = step.cache.len;
         let cache = &mut step.cache.layers[layer];
         cache.keys.truncate(past * c);
@@ -86,25 +89,23 @@ pub(super) fn attend_new_tokens(
             cache
                 .values
                 .extend_from_slice(&qkv[base + 2 * c..base + 3 * c]);
-        }
-        for i in 0..step.tokens.len() {
-            let r = row + i;
-            let query = &qkv[r * 3 * c..r * 3 * c + c];
-            attend(
-                cfg,
-                query,
-                cache,
-                past + i + 1,
-                scale,
-                &mut out[r * c..(r + 1) * c],
-            );
+            queries.push((s, past + r - row + 1));
         }
         row += step.tokens.len();
     }
+    let caches: Vec<&LayerCache> = batch.iter().map(|s| &s.cache.layers[layer]).collect();
+    let mut out = vec![0f32; rows * c];
+    for_each_row(&mut out, c, |r, out| {
+        let (s, visible) = queries[r];
+        let query = &qkv[r * 3 * c..r * 3 * c + c];
+        attend(cfg, query, caches[s], visible, scale, out);
+    });
     Tensor::from_vec(out, (rows, c), device)
 }
 
 /// Softmax attention of one query row (all heads) over the first `visible` cached positions.
+/// The cache is walked position by position, all heads at once, so that both passes read it
+/// front to back (per head it would be a 256-byte read every `n_embd` floats).
 fn attend(
     cfg: &Config,
     query: &[f32],
@@ -114,24 +115,31 @@ fn attend(
     out: &mut [f32],
 ) {
     let (c, d) = (cfg.n_embd, cfg.head_dim());
-    let mut scores = vec![0f32; visible];
-    for h in 0..cfg.n_head {
-        let q = &query[h * d..(h + 1) * d];
-        let mut max = f32::NEG_INFINITY;
-        for (t, score) in scores.iter_mut().enumerate() {
-            let k = &cache.keys[t * c + h * d..t * c + (h + 1) * d];
-            *score = dot(q, k) * scale;
-            max = max.max(*score);
+    // Scores of head h at position t are at h * visible + t.
+    let mut scores = vec![0f32; cfg.n_head * visible];
+    for (t, key) in cache.keys.chunks_exact(c).take(visible).enumerate() {
+        for (h, (q, k)) in query.chunks_exact(d).zip(key.chunks_exact(d)).enumerate() {
+            scores[h * visible + t] = dot(q, k) * scale;
         }
+    }
+    for head_scores in scores.chunks_exact_mut(visible) {
+        let max = head_scores.iter().fold(f32::NEG_INFINITY, |m, &s| m.max(s));
         let mut total = 0.0;
-        for score in scores.iter_mut() {
+        for score in head_scores.iter_mut() {
             *score = (*score - max).exp();
             total += *score;
         }
-        let o = &mut out[h * d..(h + 1) * d];
-        for (t, &p) in scores.iter().enumerate() {
-            let v = &cache.values[t * c + h * d..t * c + (h + 1) * d];
-            let w = p / total;
+        for score in head_scores.iter_mut() {
+            *score /= total;
+        }
+    }
+    for (t, value) in cache.values.chunks_exact(c).take(visible).enumerate() {
+        for (h, (o, v)) in out
+            .chunks_exact_mut(d)
+            .zip(value.chunks_exact(d))
+            .enumerate()
+        {
+            let w = scores[h * visible + t];
             for (acc, &x) in o.iter_mut().zip(v) {
                 *acc += w * x;
             }
