@@ -107,7 +107,14 @@ pub async fn serve_http(
             _ = stopped() => break,
         };
         let tcp = match accepted {
-            Ok((tcp, _)) => tcp,
+            Ok((tcp, _)) => {
+                // Small responses and SSE events go out at once instead of waiting for the
+                // peer's delayed ACK (about 40 ms each).
+                if let Err(e) = tcp.set_nodelay(true) {
+                    tracing::debug!("TCP_NODELAY: {e}");
+                }
+                tcp
+            }
             Err(e) => {
                 // Out of file descriptors and the like: wait rather than spin.
                 tracing::warn!("accepting a connection: {e}");

@@ -281,7 +281,9 @@ async fn start_grpc(
                 .build_v1()
         })
         .transpose()?;
-    let incoming = tokio_stream::wrappers::TcpListenerStream::new(listener);
+    // Without TCP_NODELAY a small HTTP/2 frame (a stream chunk, a unary answer) waits for the
+    // peer's delayed ACK: about 40 ms added to every exchange.
+    let incoming = tonic::transport::server::TcpIncoming::from(listener).with_nodelay(Some(true));
     let api = pb::motion_glot_service_server::MotionGlotServiceServer::new(MotionGlotService::new(
         Frontend::new(engine.clone()),
         stream,
