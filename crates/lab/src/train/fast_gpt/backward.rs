@@ -103,13 +103,7 @@ pub(super) fn backward(
         d_ln_f,
         d_res,
     );
-    let shape = attention::Shape {
-        batch: batch.size,
-        time: t,
-        heads: layout.heads,
-        head_dim: layout.head_dim(),
-        scale: layout.attention_scale,
-    };
+    let shape = layout.attention_shape(batch.size, t);
     for (l, o) in layout.blocks.iter().enumerate().rev() {
         let a = &acts.blocks[l];
         let d_narrow = &mut scratch.narrow[..rows * c];

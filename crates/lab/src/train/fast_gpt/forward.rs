@@ -57,13 +57,7 @@ pub(super) fn forward(
 ) -> f32 {
     let (c, rows, t) = (layout.embd, batch.rows(), batch.time);
     embed(layout, params, batch, &mut acts.residual[0]);
-    let shape = attention::Shape {
-        batch: batch.size,
-        time: t,
-        heads: layout.heads,
-        head_dim: layout.head_dim(),
-        scale: layout.attention_scale,
-    };
+    let shape = layout.attention_shape(batch.size, t);
     for (l, offsets) in layout.blocks.iter().enumerate() {
         let p = |offset: usize, len: usize| &params[offset..offset + len];
         let (before, after) = acts.residual.split_at_mut(l + 1);

@@ -133,6 +133,17 @@ impl Layout {
         self.embd / self.heads
     }
 
+    /// The attention shape of a batch of `batch` sequences of `time` positions.
+    pub fn attention_shape(&self, batch: usize, time: usize) -> super::attention::Shape {
+        super::attention::Shape {
+            batch,
+            time,
+            heads: self.heads,
+            head_dim: self.head_dim(),
+            scale: self.attention_scale,
+        }
+    }
+
     /// Every tensor, sorted by name (the order in which the seeded initialisation draws).
     pub fn entries_by_name(&self) -> Vec<&Entry> {
         let mut sorted: Vec<&Entry> = self.entries.iter().collect();
