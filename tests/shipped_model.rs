@@ -184,3 +184,82 @@ fn q8_0_weights_keep_the_shipped_models_choices() {
     assert!(a.max_error <= 0.05 * a.max_logit, "{a:?}");
     assert_eq!(a.clear_disagreements, 0, "{a:?}");
 }
+
+/// How many of `samples` pass `check`.
+fn passing(samples: &Value, check: impl Fn(&Value) -> bool) -> usize {
+    samples.as_array().unwrap().iter().filter(|s| check(s)).count()
+}
+
+fn robot_samples(text: &str, seed: &str) -> Value {
+    generate(&["--task", "robot", "--text", text, "--seed", seed, "-n", "8"])["samples"].clone()
+}
+
+#[test]
+fn held_out_synonyms_are_understood() {
+    // Test-only lemmas of the lexicon (crates/lab/data/lexicon/words.tsv): no training or
+    // validation text contains them.
+    let back = robot_samples("move back two meters", "21");
+    let n = passing(&back, |s| s["end_pose"]["x"].as_f64().unwrap() < -0.3);
+    assert!(n >= 6, "\"move back\" went backward in {n} of 8 samples");
+    let strafe = robot_samples("strafe to the left", "22");
+    let n = passing(&strafe, |s| s["end_pose"]["y"].as_f64().unwrap() > 0.3);
+    assert!(n >= 6, "\"strafe\" went left in {n} of 8 samples");
+}
+
+#[test]
+fn a_held_out_sentiment_word_selects_the_gallop() {
+    // "cheerfully" is a test-only VADER word (sentiment.tsv).
+    let cheerful = robot_samples("cheerfully walk forward", "23");
+    let n = passing(&cheerful, |s| s["gait"] == "gallop");
+    assert!(n >= 6, "\"cheerfully\" galloped in {n} of 8 samples");
+}
+
+#[test]
+fn goal_cells_are_reached_held_out_ones_included() {
+    let grid = motionglot_core::motion::robot::GoalGrid::default();
+    // Two metres ahead: a cell of the training pairs; and a test-only cell near it.
+    let seen = grid.cell_of(2.25, 0.25).unwrap();
+    assert!(!motionglot_lab::data::is_held_out_cell(seen));
+    let held_out = (0..grid.cell_count())
+        .filter(|&c| motionglot_lab::data::is_held_out_cell(c))
+        .min_by(|&a, &b| {
+            let d = |c| {
+                let (x, y) = grid.cell_center(c).unwrap();
+                (x - 2.0).hypot(y - 1.0)
+            };
+            d(a).total_cmp(&d(b))
+        })
+        .unwrap();
+    for (cell, seed) in [(seen, "24"), (held_out, "25")] {
+        let out = generate(&[
+            "--task",
+            "goal",
+            "--goal-cell",
+            &cell.to_string(),
+            "--seed",
+            seed,
+            "-n",
+            "8",
+        ]);
+        let n = passing(&out["samples"], |s| s["goal"]["reached"] == true);
+        assert!(n >= 2, "cell {cell} reached by {n} of 8 samples");
+    }
+}
+
+#[test]
+fn a_wave_raises_the_named_hand_above_the_shoulder() {
+    // SMPL joints: 16 / 17 shoulders, 20 / 21 wrists (left / right); y is up.
+    for (text, shoulder, wrist) in [
+        ("a person waves with their right hand", 17, 21),
+        ("a person waves with the left hand", 16, 20),
+    ] {
+        let out = generate(&["--task", "human", "--text", text, "--seed", "26", "-n", "8"]);
+        let n = passing(&out["samples"], |s| {
+            s["joints"].as_array().unwrap().iter().any(|frame| {
+                let y = |j: usize| frame[j][1].as_f64().unwrap();
+                y(wrist) > y(shoulder)
+            })
+        });
+        assert!(n >= 6, "{text:?}: the hand rose above the shoulder in {n} of 8 samples");
+    }
+}

@@ -19,7 +19,8 @@ pub struct BuildArgs {
     out: PathBuf,
     #[arg(long, default_value_t = 2024)]
     seed: u64,
-    /// tiny (seconds, for tests), small or full (~48k robot pairs, 14.6k human motions).
+    /// tiny (seconds, for tests), small, medium (the default model's) or full (~48k robot
+    /// pairs, 14.6k human motions).
     #[arg(long, default_value = "full")]
     size: DatasetSize,
     /// No progress bar.

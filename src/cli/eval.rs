@@ -31,8 +31,9 @@ pub struct EvalArgs {
     /// generated in memory (--data-size, --data-seed).
     #[arg(long)]
     data: Option<PathBuf>,
-    /// Size of the in-memory dataset whose split is evaluated: tiny, small or full.
-    #[arg(long, default_value = "small")]
+    /// Size of the in-memory dataset whose split is evaluated: tiny, small, medium (the default
+    /// model's training set) or full.
+    #[arg(long, default_value = "medium")]
     data_size: DatasetSize,
     /// Seed of the in-memory dataset (the default of `dataset build`).
     #[arg(long, default_value_t = DEFAULT_DATA_SEED)]

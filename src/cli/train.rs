@@ -73,6 +73,10 @@ pub struct VqArgs {
     /// Residual blocks per stack.
     #[arg(long, default_value_t = 2)]
     depth: usize,
+    /// Weight of an extra reconstruction term on the shoulder, elbow and wrist positions
+    /// (human only; 0 is T2M-GPT's objective).
+    #[arg(long, default_value_t = 0.0)]
+    arm_weight: f64,
     #[arg(long, default_value_t = 250)]
     val_every: usize,
     #[arg(long, default_value_t = 250)]
@@ -212,6 +216,7 @@ fn train_vq(args: VqArgs) -> anyhow::Result<()> {
         steps: args.steps,
         batch: args.batch,
         window: args.window,
+        arm_weight: args.arm_weight,
         lr: args.lr,
         warmup: args.warmup,
         seed: args.seed,

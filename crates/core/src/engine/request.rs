@@ -177,7 +177,7 @@ impl<T> TaskRequest<T> {
     /// shape and length (before anything proportional to it is allocated), sampling, sample
     /// count and lengths. Text and code prompts are tokenised here.
     pub fn check(self, bundle: &ModelBundle) -> Result<CheckedRequest, GenerateError> {
-        let (params, length) = check_params(bundle, self.task, &self.params)?;
+        let (params, length) = check_params(bundle, self.task, self.gait.is_some(), &self.params)?;
         let max_prompt = bundle.config.motion.max_prompt_tokens;
         let mut goal_cell = None;
         let mut prompt_truncated = false;
@@ -393,21 +393,26 @@ fn invalid(message: String) -> GenerateError {
     GenerateError::Invalid(message)
 }
 
-/// The bundle's answer length limit for a task.
-pub fn default_max_tokens(bundle: &ModelBundle, task: Task) -> usize {
+/// The bundle's answer length limit for a task: the most tokens an answer may hold. A
+/// text-to-robot answer starts with its gait token unless the request forces the gait. The end
+/// token needs no slot of its own (an answer that reaches the limit stops there, finish reason
+/// `length`), so no answer holds more motion codes or text tokens than the bundle's
+/// `max_robot_tokens`, `max_human_tokens` and `max_text_tokens`.
+pub fn default_max_tokens(bundle: &ModelBundle, task: Task, gait_forced: bool) -> usize {
     let m = &bundle.config.motion;
-    let content = match task.output() {
-        // One extra for the gait token of text-to-robot answers.
-        OutputKind::RobotMotion => m.max_robot_tokens + 1,
+    match task.output() {
+        OutputKind::RobotMotion => {
+            m.max_robot_tokens + usize::from(task == Task::Robot && !gait_forced)
+        }
         OutputKind::HumanMotion => m.max_human_tokens,
         OutputKind::Text => m.max_text_tokens,
-    };
-    content + 1
+    }
 }
 
 fn check_params(
     bundle: &ModelBundle,
     task: Task,
+    gait_forced: bool,
     params: &GenerationParams,
 ) -> Result<(GenerationParams, AnswerLength), GenerateError> {
     params.sampling.validate()?;
@@ -419,7 +424,7 @@ fn check_params(
     }
     // Both lengths are bounds on the answer, so values past the bundle's limit are honoured by
     // the limit itself: a longer answer than the task allows cannot be asked for.
-    let limit = default_max_tokens(bundle, task);
+    let limit = default_max_tokens(bundle, task, gait_forced);
     let max = params.max_new_tokens.unwrap_or(limit).min(limit);
     if max == 0 {
         return Err(invalid("max_tokens must be at least 1".into()));
@@ -656,9 +661,29 @@ mod tests {
     }
 
     #[test]
+    fn answer_limits_leave_no_slot_for_an_extra_code() {
+        let (_dir, bundle) = bundle();
+        let m = &bundle.config.motion;
+        let limit = |task, forced| default_max_tokens(&bundle, task, forced);
+        assert_eq!(limit(Task::Robot, false), m.max_robot_tokens + 1, "gait + codes");
+        assert_eq!(limit(Task::Robot, true), m.max_robot_tokens);
+        assert_eq!(limit(Task::Goal, false), m.max_robot_tokens);
+        assert_eq!(limit(Task::Human, false), m.max_human_tokens);
+        assert_eq!(limit(Task::CaptionRobot, false), m.max_text_tokens);
+        let forced = GenerationParams {
+            max_new_tokens: Some(usize::MAX),
+            ..GenerationParams::seeded(1)
+        };
+        let checked = TaskRequest::robot("walk", Some(Gait::Gallop), forced)
+            .check(&bundle)
+            .unwrap();
+        assert_eq!(checked.length.max, m.max_robot_tokens);
+    }
+
+    #[test]
     fn lengths_past_the_task_limit_are_held_to_it() {
         let (_dir, bundle) = bundle();
-        let limit = default_max_tokens(&bundle, Task::Robot);
+        let limit = default_max_tokens(&bundle, Task::Robot, false);
         let params = GenerationParams {
             max_new_tokens: Some(limit * 50),
             min_new_tokens: Some(limit * 60),

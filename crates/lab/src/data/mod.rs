@@ -13,8 +13,9 @@
 //!   sampled program yields six samples: as driven and mirrored (left and right swapped in
 //!   text and motion), each in real time, slower (x0.8..0.95) and faster (x1.05..1.25, within
 //!   the limits). Three paraphrased captions per sample.
-//! - **goal**: every robot trajectory ending inside the [`GoalGrid::default`] grid (14 m, 784
-//!   cells), paired with its end cell.
+//! - **goal**: every robot trajectory, and six stretches of it (prefixes and sub-segments),
+//!   that end inside the [`GoalGrid::default`] grid (14 m, 784 cells), paired with the end
+//!   cell; one cell in eight is a test-only goal ([`is_held_out_cell`]).
 //! - **human**: one or two of 14 actions ([`ActionKind`]) performed on
 //!   [`Skeleton::default`], 40 to 196 feature frames (whole tokens), converted with
 //!   [`joints_to_features`]; three HumanML3D-style captions each.
@@ -102,7 +103,7 @@ pub mod summary;
 mod text;
 
 pub use files::{load_samples, load_split, LoadedSplit, SetKind, StoredSample};
-pub use goal::{goal_samples, GoalSample};
+pub use goal::{goal_samples, is_held_out_cell, GoalSample};
 pub use human_actions::{Action, ActionKind};
 pub use human_set::{generate_human_samples, HumanSample};
 pub use questions::{generate_question_samples, QuestionSample};
@@ -129,6 +130,9 @@ pub enum DatasetSize {
     Tiny,
     /// For quick experiments.
     Small,
+    /// The default model's training set: twice the robot programs of `small`, with more
+    /// human motions and questions (the weaker tasks), still built in about a minute.
+    Medium,
     /// The paper's scale for the robot set (about 48,000 pairs).
     Full,
     Custom(SetCounts),
@@ -146,6 +150,11 @@ impl DatasetSize {
                 robot: 4_800,
                 human: 1_500,
                 questions: 700,
+            },
+            DatasetSize::Medium => SetCounts {
+                robot: 9_600,
+                human: 4_000,
+                questions: 2_000,
             },
             DatasetSize::Full => FULL_COUNTS,
             DatasetSize::Custom(counts) => counts,
@@ -166,6 +175,7 @@ impl FromStr for DatasetSize {
         match name.to_ascii_lowercase().as_str() {
             "tiny" => Ok(DatasetSize::Tiny),
             "small" => Ok(DatasetSize::Small),
+            "medium" => Ok(DatasetSize::Medium),
             "full" => Ok(DatasetSize::Full),
             _ => Err(DataError::UnknownSize(name.to_owned())),
         }
@@ -204,7 +214,7 @@ pub fn build_dataset(
         .flatten()
         .collect();
         files::write_split(out, split, &robot)?;
-        let goals = goal_samples(&robot, &grid)?;
+        let goals = goal_samples(&robot, &grid, seed)?;
         files::write_split(out, split, &goals)?;
         record(
             &mut sets,
@@ -357,7 +367,7 @@ pub enum DataError {
     },
     #[error("{}: {message}", path.display())]
     Format { path: PathBuf, message: String },
-    #[error("unknown dataset size {0:?} (expected tiny, small or full)")]
+    #[error("unknown dataset size {0:?} (expected tiny, small, medium or full)")]
     UnknownSize(String),
     #[error("no timing of [{0}] fits in 9.8 s")]
     Unfit(String),

@@ -13,6 +13,7 @@ pub(crate) enum Stream {
     Robot = 1,
     Human = 2,
     Question = 3,
+    Goal = 4,
 }
 
 /// Each sample owns a generator keyed by what it is (set, split, index) rather than by how many
@@ -25,8 +26,19 @@ pub(crate) fn sample_rng(seed: u64, stream: Stream, split: Split, index: usize) 
     SampleRng::seed_from_u64(key)
 }
 
+/// A generator keyed by a sample's id, for samples derived from another one (goal pairs from
+/// robot trajectories) that have no index of their own.
+pub(crate) fn keyed_rng(seed: u64, stream: Stream, id: &str) -> SampleRng {
+    let key = id
+        .bytes()
+        .fold(splitmix(seed ^ stream as u64), |key, byte| {
+            splitmix(key ^ u64::from(byte))
+        });
+    SampleRng::seed_from_u64(key)
+}
+
 /// SplitMix64's finaliser: neighbouring keys give unrelated seeds.
-fn splitmix(x: u64) -> u64 {
+pub(crate) fn splitmix(x: u64) -> u64 {
     let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);

@@ -23,7 +23,9 @@
 //! Half of the test samples of each set carry a held-out combination, the other half a
 //! held-out phrasing (first caption) on a combination seen in training; each sample lists
 //! what it holds out in its `held_out` field. Goal pairs follow the split of the robot
-//! trajectory they come from.
+//! trajectory they come from (so every test goal is on a held-out route), and one goal cell
+//! in eight is test-only ([`super::goal::is_held_out_cell`]): no training or validation pair
+//! ends there.
 
 use serde::{Deserialize, Serialize};
 

@@ -51,6 +51,9 @@ pub struct HeldOut {
     pub lexicon_words: Vec<String>,
     #[serde(default)]
     pub lexicon_rule: String,
+    /// Test-only goal cells of the default grid ([`super::goal::is_held_out_cell`]).
+    #[serde(default)]
+    pub goal_cells: Vec<u32>,
 }
 
 /// How the test-only words of the lexicon were chosen (see `crates/lab/data/lexicon`).
@@ -76,6 +79,9 @@ impl HeldOut {
             question_templates: owned(super::questions::held_out_templates()),
             lexicon_words: owned(super::lexicon::held_out_ids()),
             lexicon_rule: LEXICON_RULE.to_owned(),
+            goal_cells: (0..motionglot_core::motion::robot::GoalGrid::default().cell_count())
+                .filter(|&c| super::goal::is_held_out_cell(c))
+                .collect(),
         }
     }
 }
@@ -187,11 +193,19 @@ pub(crate) fn goal_summary(samples: &[GoalSample]) -> SplitSummary {
         frames: s.frames,
         texts: Vec::new(),
         templates: Vec::new(),
-        held_out: false,
+        held_out: s.held_out_cell,
         labels: vec![format!("gait:{}", s.gait.label())],
     }));
     let cells: BTreeSet<u32> = samples.iter().map(|s| s.cell).collect();
     summary.labels.insert("cells".to_owned(), cells.len());
+    let held_out: BTreeSet<u32> = samples
+        .iter()
+        .filter(|s| s.held_out_cell)
+        .map(|s| s.cell)
+        .collect();
+    summary
+        .labels
+        .insert("held_out_cells".to_owned(), held_out.len());
     summary
 }
 

@@ -43,7 +43,7 @@ impl EvalData {
         let index = split as usize;
         let robot_groups = split_counts(counts.robot.div_ceil(ROBOT_AUGMENTATIONS))[index];
         let robot = generate_robot_samples(seed, split, robot_groups * ROBOT_AUGMENTATIONS);
-        let goals = goal_samples(&robot, &GoalGrid::default())?;
+        let goals = goal_samples(&robot, &GoalGrid::default(), seed)?;
         let human = generate_human_samples(seed, split, split_counts(counts.human)[index])?;
         let questions =
             generate_question_samples(seed, split, split_counts(counts.questions)[index])?;
@@ -54,6 +54,7 @@ impl EvalData {
         let size_name = match size {
             DatasetSize::Tiny => "tiny".to_owned(),
             DatasetSize::Small => "small".to_owned(),
+            DatasetSize::Medium => "medium".to_owned(),
             DatasetSize::Full => "full".to_owned(),
             DatasetSize::Custom(c) => format!(
                 "custom (robot {}, human {}, questions {})",

@@ -15,8 +15,9 @@
 //! - **sentiment → gait**: the gait token of those samples against the program's gait
 //!   (sentiment words select gallop): accuracy, gallop precision and recall.
 //! - **goal reaching**: `goal_cells` distinct cells drawn (seeded) from the split's goal pairs,
-//!   `goal_samples` samples each; success = the integrated path ends inside the cell (the
-//!   bundle's goal grid); Diversity and per-cell MMod of the robot summaries.
+//!   half of them test-only cells where the split has them, `goal_samples` samples each;
+//!   success = the integrated path ends inside the cell (the bundle's goal grid), overall and
+//!   for held-out and seen cells apart; Diversity and per-cell MMod of the robot summaries.
 //! - **text → human** and **Q&A**: one sample per prompt (caption or question); the action
 //!   classifier ([`classifier`], trained on the train split only) scores whether it performs
 //!   the prompt's action(s) (top-m set rule for compositions); FID, Diversity and MMod on its
@@ -24,6 +25,9 @@
 //! - **human / robot captioning**: the real motion of each prompt, encoded by the bundle's
 //!   VQ-VAE, captioned greedily; corpus BLEU@1/@4 and mean ROUGE-L against its captions
 //!   ([`metrics`]).
+//!
+//! - **human VQ-VAE**: every motion encoded and decoded; mean joint position error per
+//!   joint, and how high waving wrists get above the shoulder, real against reconstructed.
 //!
 //! Failed samples (malformed answers, decoder errors) count as misses in every rate and as
 //! empty captions in the translation scores; the distance metrics use the samples that exist.
@@ -226,6 +230,7 @@ pub fn evaluate(
         Task::CaptionRobot,
         tasks::robot_caption_items(data, options.limit),
     );
+    let human_vqvae = tasks::human_vq(&cx, data);
     let settings = Settings {
         bundle: bundle.config.name.clone(),
         bundle_dir: bundle.dir.display().to_string(),
@@ -261,6 +266,7 @@ pub fn evaluate(
         qa,
         caption_human,
         caption_robot,
+        human_vqvae,
     })
 }
 

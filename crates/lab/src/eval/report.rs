@@ -19,6 +19,7 @@ pub struct EvalReport {
     pub qa: HumanReport,
     pub caption_human: CaptionReport,
     pub caption_robot: CaptionReport,
+    pub human_vqvae: HumanVqReport,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -116,6 +117,11 @@ pub struct GoalReport {
     pub failed: usize,
     /// % of samples ending inside their goal cell.
     pub success: Option<f64>,
+    /// How many of the cells are test-only goals (no training pair ends there).
+    pub held_out_cells: usize,
+    /// `success` over the samples of held-out cells, and over the others.
+    pub success_held_out_cells: Option<f64>,
+    pub success_seen_cells: Option<f64>,
     /// Mean distance (m) from a sample's end point to its cell's centre.
     pub mean_end_distance_m: Option<f64>,
     pub diversity: Option<f64>,
@@ -123,6 +129,40 @@ pub struct GoalReport {
     pub real_diversity: Option<f64>,
     /// Mean pairwise distance among the samples of one cell.
     pub mmod: Option<f64>,
+}
+
+/// The human VQ-VAE's reconstruction of the split's motions (see `tasks::human_vq`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HumanVqReport {
+    pub motions: usize,
+    pub failed: usize,
+    pub frames: usize,
+    /// Mean joint position error over all joints and frames (mm), as recovered: the root
+    /// trajectory's drift counts.
+    pub mean_error_mm: Option<f64>,
+    /// The same relative to the pelvis (over the 21 other joints): the body's pose alone.
+    pub root_relative_error_mm: Option<f64>,
+    /// In SMPL joint order.
+    pub per_joint: Vec<JointError>,
+    pub waves: WaveHeights,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct JointError {
+    pub joint: String,
+    pub mean_error_mm: Option<f64>,
+    pub root_relative_error_mm: Option<f64>,
+}
+
+/// How high the waving wrist peaks above its shoulder (m, y up), real against reconstructed.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct WaveHeights {
+    pub waves: usize,
+    pub real_peak_above_shoulder_m: Option<f64>,
+    pub reconstructed_peak_above_shoulder_m: Option<f64>,
+    /// % of waves whose wrist peaks above the shoulder.
+    pub real_above_shoulder: Option<f64>,
+    pub reconstructed_above_shoulder: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -217,8 +257,8 @@ impl EvalReport {
                 r.prompts, h.prompts, q.prompts, ch.samples, cr.samples
             ),
             format!(
-                "goal reaching: {} cells x {} samples; MMod: {} prompts x {} samples; Diversity: {} pairs",
-                g.cells, g.samples_per_cell, s.mmod_prompts, s.mmod_samples, s.diversity_pairs
+                "goal reaching: {} cells ({} held out) x {} samples; MMod: {} prompts x {} samples; Diversity: {} pairs",
+                g.cells, g.held_out_cells, g.samples_per_cell, s.mmod_prompts, s.mmod_samples, s.diversity_pairs
             ),
             format!(
                 "action classifier: {} train motions, train accuracy {} %",
@@ -339,6 +379,22 @@ impl EvalReport {
                 g.success,
                 None,
                 Some(62.0),
+                1,
+            ),
+            row(
+                "Goal reaching",
+                "Success, held-out cells % ↑",
+                g.success_held_out_cells,
+                None,
+                None,
+                1,
+            ),
+            row(
+                "Goal reaching",
+                "Success, seen cells % ↑",
+                g.success_seen_cells,
+                None,
+                None,
                 1,
             ),
             row(
@@ -464,6 +520,40 @@ impl EvalReport {
              FID, Diversity and MMod are comparable with the real-data column, not with the \
              paper's. ↑ higher is better, ↓ lower, → closer to real.\n",
         );
+        out.push_str(&self.human_vqvae.markdown());
+        out
+    }
+}
+
+impl HumanVqReport {
+    /// A section of its own: the per-joint table does not fit the metrics table.
+    fn markdown(&self) -> String {
+        let w = &self.waves;
+        let mut out = format!(
+            "\n## Human VQ-VAE reconstruction\n\n{} motions ({} failed), {} frames; mean joint \
+             position error {} mm as recovered (root drift included), {} mm relative to the \
+             pelvis. Waves: {}; the waving wrist peaks {} m above the shoulder in the real \
+             motions ({} % of them above it) and {} m in the reconstructions ({} %).\n\n\
+             | Joint | Mean error (mm) | Relative to the pelvis (mm) |\n|---|---:|---:|\n",
+            self.motions,
+            self.failed,
+            self.frames,
+            cell(self.mean_error_mm, 1),
+            cell(self.root_relative_error_mm, 1),
+            w.waves,
+            cell(w.real_peak_above_shoulder_m, 3),
+            cell(w.real_above_shoulder, 1),
+            cell(w.reconstructed_peak_above_shoulder_m, 3),
+            cell(w.reconstructed_above_shoulder, 1),
+        );
+        for j in &self.per_joint {
+            out.push_str(&format!(
+                "| {} | {} | {} |\n",
+                j.joint,
+                cell(j.mean_error_mm, 1),
+                cell(j.root_relative_error_mm, 1)
+            ));
+        }
         out
     }
 }

@@ -5,7 +5,8 @@
 //! Sequence = `Template::prompt` (prefix + input, `<eop>`, task start) + answer + task end:
 //! - robot: each caption of a robot sample -> `<trott>`/`<gallop>` (the program's gait) + codes
 //! - caption-robot: the robot codes -> each caption
-//! - goal: the goal cell of a goal sample -> the codes of its trajectory (no gait token)
+//! - goal: the goal cell of a goal sample -> the codes of its trajectory or stretch (no gait
+//!   token)
 //! - human: each caption of a human sample -> codes; caption-human: codes -> each caption
 //! - answer: the question of a question sample -> the codes of its answer motion
 
@@ -172,7 +173,7 @@ pub fn task_sequences(
     };
 
     let robots: Vec<RobotSample> = load_samples(data, split)?;
-    let mut robot_codes: HashMap<String, Vec<u32>> = HashMap::new();
+    let mut robot_codes: HashMap<String, (usize, Vec<u32>)> = HashMap::new();
     for s in &robots {
         let codes = if s.frames >= 4 {
             codes_of(robot, &velocities_to_flat(&s.velocities), 3)?
@@ -210,12 +211,15 @@ pub fn task_sequences(
                 &mut stats,
             );
         }
-        robot_codes.insert(s.id.clone(), codes);
+        robot_codes.insert(s.id.clone(), (s.frames, codes));
     }
     let goals: Vec<GoalSample> = load_samples(data, split)?;
     for g in &goals {
-        let codes = match robot_codes.get(&g.robot_id) {
-            Some(c) => c.clone(),
+        let whole = robot_codes
+            .get(&g.robot_id)
+            .filter(|(frames, _)| g.start_frame == 0 && g.frames == *frames);
+        let codes = match whole {
+            Some((_, c)) => c.clone(),
             None if g.frames >= 4 => codes_of(robot, &velocities_to_flat(&g.velocities), 3)?,
             None => Vec::new(),
         };

@@ -67,7 +67,7 @@ pub struct GptTrainOptions {
 
 /// Initial goal-cell token embeddings of a fresh run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum GoalInit {
     /// Independent random rows, like every other token.
     #[default]
@@ -77,6 +77,10 @@ pub enum GoalInit {
     /// seen only a few dozen times in training, and independent rows must each learn where
     /// their cell is.
     Grid,
+    /// The [`GoalInit::Grid`] rows, held fixed through training: every cell, including those
+    /// no training pair ends in, keeps the same geometric code, and the network learns to
+    /// read it.
+    FixedGrid,
 }
 
 impl Default for GptTrainOptions {
@@ -311,12 +315,17 @@ fn init_goal_rows(
     params: &mut [f32],
     config: &BundleConfig,
 ) -> anyhow::Result<()> {
-    let goal = &config.vocabulary.goal;
-    let n_embd = config.gpt.n_embd;
-    let rows = goal_grid_rows(&config.goal_grid, n_embd)?;
-    let start = layout.wte + goal.start as usize * n_embd;
+    let (start, rows) = fixed_goal_rows(layout, config)?;
     params[start..start + rows.len()].copy_from_slice(&rows);
     Ok(())
+}
+
+/// Where the goal rows start in the flat parameters, and their [`goal_grid_rows`] values.
+fn fixed_goal_rows(layout: &Layout, config: &BundleConfig) -> anyhow::Result<(usize, Vec<f32>)> {
+    let n_embd = config.gpt.n_embd;
+    let rows = goal_grid_rows(&config.goal_grid, n_embd)?;
+    let start = layout.wte + config.vocabulary.goal.start as usize * n_embd;
+    Ok((start, rows))
 }
 
 /// The initial parameters of a fresh run, drawn from the seed in name order.
@@ -339,7 +348,7 @@ fn initial_params(
         let range = entry.range();
         params[range.clone()].copy_from_slice(&init_values(init, range.len(), &mut rng));
     }
-    if opts.goal_init == GoalInit::Grid {
+    if opts.goal_init != GoalInit::Random {
         init_goal_rows(layout, &mut params, config)?;
     }
     Ok(params)
@@ -491,6 +500,10 @@ fn train_gpt_until(
         0
     };
     let mut optimizer = optimizer.unwrap_or_else(|| AdamW::new(layout.len(), adam_params));
+    let fixed_rows = match opts.goal_init {
+        GoalInit::FixedGrid => Some(fixed_goal_rows(&layout, &setup.config)?),
+        GoalInit::Random | GoalInit::Grid => None,
+    };
     let mut engine = FastGpt::new(layout, params, default_threads())?;
     let pad = setup.config.vocabulary.end_of_text.id;
     let val_subset = validation_subset(val, opts.val_per_task, opts.seed);
@@ -512,6 +525,9 @@ fn train_gpt_until(
         }
         engine.clip_gradients(1.0)?;
         engine.apply(&mut optimizer, lr);
+        if let Some((start, rows)) = &fixed_rows {
+            engine.overwrite(*start, rows);
+        }
         acc += f64::from(value);
         acc_n += 1;
         state.tokens_seen += batch.rows() as u64;
@@ -694,13 +710,14 @@ mod tests {
         assert!((rms - 0.02).abs() < 2e-3, "{rms}");
     }
 
-    #[test]
-    fn grid_goal_init_sets_only_the_goal_rows() {
+    /// The largest difference between the goal rows of a bundle trained with `goal_init`
+    /// for `steps` and the grid encoding.
+    fn goal_rows_drift(goal_init: GoalInit, steps: usize) -> f32 {
         let (setup, seqs) = setup();
         let dir = tempfile::tempdir().unwrap();
         let opts = GptTrainOptions {
-            goal_init: GoalInit::Grid,
-            ..options(1)
+            goal_init,
+            ..options(steps)
         };
         train_gpt(&setup, &seqs, &seqs, &opts, dir.path(), false).unwrap();
         let bundle =
@@ -722,13 +739,22 @@ mod tests {
             .unwrap()
             .to_vec1()
             .unwrap();
-        // One optimiser step moves the rows a little, not away from the encoding.
-        let diff = got
-            .iter()
+        got.iter()
             .zip(&expected)
             .map(|(a, b)| (a - b).abs())
-            .fold(0f32, f32::max);
-        assert!(diff < 0.01, "{diff}");
+            .fold(0f32, f32::max)
+    }
+
+    #[test]
+    fn grid_goal_init_sets_only_the_goal_rows() {
+        // One optimiser step moves the rows a little, not away from the encoding.
+        let diff = goal_rows_drift(GoalInit::Grid, 1);
+        assert!(diff > 0.0 && diff < 0.01, "{diff}");
+    }
+
+    #[test]
+    fn fixed_grid_goal_rows_stay_the_encoding() {
+        assert_eq!(goal_rows_drift(GoalInit::FixedGrid, 3), 0.0);
     }
 
     #[test]

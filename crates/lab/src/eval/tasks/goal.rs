@@ -23,11 +23,22 @@ pub(in crate::eval) fn goal_reaching(cx: &Context, data: &EvalData) -> GoalRepor
         .iter()
         .filter_map(|g| grid.cell_of(g.end.x, g.end.y).map(|c| (c, g)))
         .collect();
-    let distinct: BTreeSet<u32> = goals.iter().map(|(c, _)| *c).collect();
-    let mut cells: Vec<u32> = distinct.into_iter().collect();
-    let mut rng = ChaCha8Rng::seed_from_u64(phase_seed(cx.options.seed, Phase::GoalCells, 0));
-    cells.shuffle(&mut rng);
-    cells.truncate(cx.options.goal_cells);
+    let held_out: BTreeSet<u32> = goals
+        .iter()
+        .filter(|(_, g)| g.held_out_cell)
+        .map(|(c, _)| *c)
+        .collect();
+    let seen: BTreeSet<u32> = goals
+        .iter()
+        .map(|(c, _)| *c)
+        .filter(|c| !held_out.contains(c))
+        .collect();
+    let cells = draw_cells(
+        &held_out,
+        &seen,
+        cx.options.goal_cells,
+        phase_seed(cx.options.seed, Phase::GoalCells, 0),
+    );
     let per_cell = if cells.is_empty() {
         0
     } else {
@@ -58,6 +69,7 @@ pub(in crate::eval) fn goal_reaching(cx: &Context, data: &EvalData) -> GoalRepor
     let scaler = Standardizer::fit(&real);
     let standardise = |f: &[f64]| scaler.as_ref().map_or_else(|| f.to_vec(), |s| s.apply(f));
     let (mut reached, mut failed, mut total) = (0, 0, 0);
+    let (mut reached_held_out, mut total_held_out) = (0, 0);
     let mut distances = Vec::new();
     let mut all = Vec::new();
     let mut groups = Vec::new();
@@ -68,9 +80,15 @@ pub(in crate::eval) fn goal_reaching(cx: &Context, data: &EvalData) -> GoalRepor
             total += 1;
             let Ok(Sample::Robot(s)) = out else {
                 failed += 1;
+                total_held_out += usize::from(held_out.contains(&cell));
                 continue;
             };
-            reached += usize::from(s.goal.as_ref().is_some_and(|g| g.reached));
+            let hit = usize::from(s.goal.as_ref().is_some_and(|g| g.reached));
+            reached += hit;
+            if held_out.contains(&cell) {
+                reached_held_out += hit;
+                total_held_out += 1;
+            }
             if let Some((x, y)) = centre {
                 let d = f64::from(s.end_pose.x - x).hypot(f64::from(s.end_pose.y - y));
                 if d.is_finite() {
@@ -90,9 +108,52 @@ pub(in crate::eval) fn goal_reaching(cx: &Context, data: &EvalData) -> GoalRepor
         samples: total,
         failed,
         success: percent(reached, total),
+        held_out_cells: cells.iter().filter(|c| held_out.contains(c)).count(),
+        success_held_out_cells: percent(reached_held_out, total_held_out),
+        success_seen_cells: percent(reached - reached_held_out, total - total_held_out),
         mean_end_distance_m: metrics::mean(&distances),
         diversity: cx.diversity(&all, 3),
         real_diversity: cx.diversity(&real, 4),
         mmod: mmod(&groups),
+    }
+}
+
+/// `count` cells: half of them (as far as there are) test-only goals, the rest seen ones, each
+/// half drawn at random, so that a split with held-out cells reports both kinds.
+fn draw_cells(held_out: &BTreeSet<u32>, seen: &BTreeSet<u32>, count: usize, seed: u64) -> Vec<u32> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut held_out: Vec<u32> = held_out.iter().copied().collect();
+    let mut seen: Vec<u32> = seen.iter().copied().collect();
+    held_out.shuffle(&mut rng);
+    seen.shuffle(&mut rng);
+    let from_held_out = count
+        .div_ceil(2)
+        .max(count.saturating_sub(seen.len()))
+        .min(held_out.len());
+    let from_seen = (count - from_held_out).min(seen.len());
+    held_out.truncate(from_held_out);
+    held_out.extend_from_slice(&seen[..from_seen]);
+    held_out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn drawn_cells_mix_held_out_and_seen_cells() {
+        let held: BTreeSet<u32> = (0..10).collect();
+        let seen: BTreeSet<u32> = (100..200).collect();
+        let cells = draw_cells(&held, &seen, 6, 1);
+        assert_eq!(cells.len(), 6);
+        assert_eq!(cells.iter().filter(|c| held.contains(c)).count(), 3);
+        let only_seen = draw_cells(&BTreeSet::new(), &seen, 6, 1);
+        assert_eq!(only_seen.len(), 6);
+        let few_seen: BTreeSet<u32> = (100..102).collect();
+        let cells = draw_cells(&held, &few_seen, 6, 1);
+        assert_eq!(cells.iter().filter(|c| held.contains(c)).count(), 4);
+        assert_eq!(draw_cells(&held, &seen, 200, 1).len(), 110);
+        let unique: BTreeSet<u32> = draw_cells(&held, &seen, 50, 2).into_iter().collect();
+        assert_eq!(unique.len(), 50);
     }
 }

@@ -4,11 +4,13 @@
 mod caption;
 mod goal;
 mod human;
+mod human_vq;
 mod robot;
 
 pub(super) use caption::{caption_task, human_caption_items, robot_caption_items};
 pub(super) use goal::goal_reaching;
 pub(super) use human::{human_task, question_prompts, text_to_human_prompts, train_classifier};
+pub(super) use human_vq::human_vq;
 pub(super) use robot::text_to_robot;
 
 use super::Context;

@@ -181,6 +181,12 @@ impl FastGpt {
         self.pool.install(|| optimizer.update(params, grads, lr));
     }
 
+    /// Sets `params[start..start + values.len()]`: parameters that training holds fixed are
+    /// put back after each update (cheaper than masking them out of the optimiser).
+    pub fn overwrite(&mut self, start: usize, values: &[f32]) {
+        self.params[start..start + values.len()].copy_from_slice(values);
+    }
+
     fn fit(&mut self, batch: &Batch) {
         let sizes = Sizes {
             rows: batch.rows(),

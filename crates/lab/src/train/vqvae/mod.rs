@@ -12,7 +12,7 @@
 //! codebook initialised from encoder outputs on the first batch, random 64-frame windows.
 //! The velocity term is T2M-GPT's for HumanML3D features (smooth L1 of the root-relative joint
 //! positions, channels 4..67); for robot velocities it is the smooth L1 of the frame-to-frame
-//! differences.
+//! differences. `arm_weight` adds a term of our own on the arm joints' positions.
 //!
 //! A checkpoint directory holds `vqvae.safetensors` (weights + `normalization.mean/std`),
 //! `ema.safetensors` (EMA counts and sums) and `state.json` ([`VqState`]). The AdamW moments
@@ -77,6 +77,12 @@ pub struct VqTrainOptions {
     pub log_every: usize,
     /// Validation windows (one per validation motion, centred), at most this many.
     pub max_val_windows: usize,
+    /// Weight of an extra smooth-L1 term on the shoulder, elbow and wrist positions of human
+    /// features (0: T2M-GPT's objective). Those 18 of 263 channels carry every gesture but
+    /// weigh little in the mean over all channels: without it the reconstructed arms stay
+    /// near their average pose (a raised, waving hand comes back below the shoulder).
+    #[serde(default)]
+    pub arm_weight: f64,
     #[serde(skip)]
     pub quiet: bool,
 }
@@ -95,6 +101,7 @@ impl Default for VqTrainOptions {
             checkpoint_every: 250,
             log_every: 25,
             max_val_windows: 256,
+            arm_weight: 0.0,
             quiet: false,
         }
     }
@@ -200,7 +207,7 @@ pub fn train_vqvae(
         }
         let xmax = batch.iter().fold(0f32, |m, v| m.max(v.abs()));
         let x = Tensor::from_vec(batch, (opts.batch, opts.window, d), &Device::Cpu)?;
-        let f = model.forward(&x)?;
+        let f = model.forward(&x, opts.arm_weight)?;
         let mut grads = f.total.backward()?;
         clip_gradients(&mut grads, &trainable, 1.0)?;
         opt.step(&grads)?;

@@ -20,6 +20,9 @@ const VEL_WEIGHT: f64 = 0.5;
 /// HumanML3D: root-relative joint positions of the 21 non-root joints follow the 4 root values.
 const RIC_START: usize = 4;
 const RIC_LEN: usize = 21 * 3;
+/// The root-relative positions of both shoulders, elbows and wrists (joints 16..=21; the
+/// root has no `ric` entry, so joint j sits at `RIC_START + 3 * (j - 1)`).
+const ARM_RIC: std::ops::Range<usize> = RIC_START + 3 * 15..RIC_START + RIC_LEN;
 
 /// A 1-D convolution computed as unfold + matmul. candle 0.11's CPU conv1d backward feeds a
 /// transposed (non-contiguous) gradient as the kernel of its weight-gradient convolution and
@@ -266,7 +269,9 @@ impl TrainableVqVae {
             .argmin(1)
     }
 
-    pub(super) fn forward(&self, x: &Tensor) -> candle_core::Result<Forward> {
+    /// `arm_weight` scales an extra reconstruction term on the arm joints' positions (see
+    /// [`super::VqTrainOptions::arm_weight`]); it applies to human features only.
+    pub(super) fn forward(&self, x: &Tensor, arm_weight: f64) -> candle_core::Result<Forward> {
         let z = self.encode(x)?;
         let (b, t, c) = z.dims3()?;
         let flat = z.reshape((b * t, c))?;
@@ -277,7 +282,11 @@ impl TrainableVqVae {
         let out = self.decode(&st)?;
         let recon = smooth_l1(&(&out - x)?)?;
         let vel = self.velocity_loss(&out, x)?;
-        let total = ((&recon + (&vel * VEL_WEIGHT)?)? + (&commit * COMMIT_BETA)?)?;
+        let mut total = ((&recon + (&vel * VEL_WEIGHT)?)? + (&commit * COMMIT_BETA)?)?;
+        if arm_weight > 0.0 && self.cfg.input_dim >= RIC_START + RIC_LEN {
+            let arm = |m: &Tensor| m.narrow(2, ARM_RIC.start, ARM_RIC.len());
+            total = (total + (smooth_l1(&(arm(&out)? - arm(x)?)?)? * arm_weight)?)?;
+        }
         Ok(Forward {
             total,
             recon: recon.to_scalar()?,

@@ -1,0 +1,146 @@
+//! The human VQ-VAE on its own: every motion of the split encoded and decoded, joint positions
+//! recovered from the real and the reconstructed features; the mean position error of each
+//! joint (as recovered, so the root trajectory's drift counts, and relative to the pelvis), and for each wave how far above its shoulder the waving wrist gets in both (what a
+//! gesture needs of the tokenizer before the GPT can produce it).
+
+use motionglot_core::motion::human::{recover_from_ric, Pose, JOINT_COUNT, JOINT_NAMES};
+
+use crate::data::{Action, HumanSample, Side};
+use crate::eval::data::spread_indices;
+use crate::eval::report::{HumanVqReport, JointError, WaveHeights};
+use crate::eval::{Context, EvalData};
+
+const FEATURE_DIM: usize = 263;
+/// Joint indices of the shoulders and wrists (SMPL order), left then right.
+const SHOULDERS: [usize; 2] = [16, 17];
+const WRISTS: [usize; 2] = [20, 21];
+
+pub(in crate::eval) fn human_vq(cx: &Context, data: &EvalData) -> HumanVqReport {
+    let indices = spread_indices(data.human.len(), cx.options.limit);
+    cx.note(&format!("human VQ-VAE reconstruction: {} motions", indices.len()));
+    let (mut sums, mut relative) = ([0f64; JOINT_COUNT], [0f64; JOINT_COUNT]);
+    let (mut frames, mut failed) = (0usize, 0usize);
+    let mut waves = Vec::new();
+    for &i in &indices {
+        let sample = &data.human[i];
+        let Some((real, recon)) = reconstruct(cx, sample) else {
+            failed += 1;
+            continue;
+        };
+        for (a, b) in real.iter().zip(&recon) {
+            for joint in 0..JOINT_COUNT {
+                sums[joint] += f64::from(distance(a[joint], b[joint]));
+                let (ra, rb) = (minus(a[joint], a[0]), minus(b[joint], b[0]));
+                relative[joint] += f64::from(distance(ra, rb));
+            }
+        }
+        frames += real.len().min(recon.len());
+        waves.extend(wave_heights(sample, &real, &recon));
+    }
+    let mm = |sum: f64, count: usize| (count > 0).then(|| 1000.0 * sum / count as f64);
+    let per_joint = JOINT_NAMES
+        .iter()
+        .zip(sums.iter().zip(&relative))
+        .map(|(name, (&sum, &rel))| JointError {
+            joint: (*name).to_owned(),
+            mean_error_mm: mm(sum, frames),
+            root_relative_error_mm: mm(rel, frames),
+        })
+        .collect::<Vec<_>>();
+    let mean_error_mm = mm(sums.iter().sum(), frames * JOINT_COUNT);
+    let root_relative_error_mm = mm(relative.iter().sum(), frames * (JOINT_COUNT - 1));
+    HumanVqReport {
+        motions: indices.len(),
+        failed,
+        frames,
+        mean_error_mm,
+        root_relative_error_mm,
+        per_joint,
+        waves: summarise_waves(&waves),
+    }
+}
+
+/// Joints recovered from the sample's features and from their VQ-VAE reconstruction, cut to
+/// the same length.
+fn reconstruct(cx: &Context, sample: &HumanSample) -> Option<(Vec<Pose>, Vec<Pose>)> {
+    let tokenizer = &cx.bundle.human;
+    let frames = sample.features.len() / FEATURE_DIM;
+    let device = candle_core::Device::Cpu;
+    let features = candle_core::Tensor::from_slice(&sample.features, (frames, FEATURE_DIM), &device).ok()?;
+    let codes = tokenizer.encode(&features).ok()?;
+    let decoded: Vec<f32> = tokenizer.decode(&codes).ok()?.flatten_all().ok()?.to_vec1().ok()?;
+    let mut real = recover_from_ric(&sample.features).ok()?;
+    let mut recon = recover_from_ric(&decoded).ok()?;
+    let n = real.len().min(recon.len());
+    real.truncate(n);
+    recon.truncate(n);
+    Some((real, recon))
+}
+
+fn minus(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn distance(a: [f32; 3], b: [f32; 3]) -> f32 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// For each wave of `sample`: the highest the waving wrist gets above its shoulder (m, y up)
+/// during the wave, in the real and in the reconstructed motion.
+fn wave_heights(sample: &HumanSample, real: &[Pose], recon: &[Pose]) -> Vec<(f32, f32)> {
+    sample
+        .actions
+        .iter()
+        .zip(&sample.segments)
+        .filter_map(|(action, span)| {
+            let Action::Wave { side } = action else {
+                return None;
+            };
+            let arm = match side {
+                Side::Left => 0,
+                Side::Right => 1,
+            };
+            let peak = |poses: &[Pose]| {
+                poses
+                    .get(span.start..span.end.min(poses.len()))?
+                    .iter()
+                    .map(|p| p[WRISTS[arm]][1] - p[SHOULDERS[arm]][1])
+                    .reduce(f32::max)
+            };
+            Some((peak(real)?, peak(recon)?))
+        })
+        .collect()
+}
+
+fn summarise_waves(waves: &[(f32, f32)]) -> WaveHeights {
+    let n = waves.len();
+    let mean = |f: fn(&(f32, f32)) -> f32| {
+        (n > 0).then(|| waves.iter().map(|w| f64::from(f(w))).sum::<f64>() / n as f64)
+    };
+    let above = |f: fn(&(f32, f32)) -> f32| {
+        (n > 0).then(|| 100.0 * waves.iter().filter(|w| f(w) > 0.0).count() as f64 / n as f64)
+    };
+    WaveHeights {
+        waves: n,
+        real_peak_above_shoulder_m: mean(|w| w.0),
+        reconstructed_peak_above_shoulder_m: mean(|w| w.1),
+        real_above_shoulder: above(|w| w.0),
+        reconstructed_above_shoulder: above(|w| w.1),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wave_summary_counts_peaks_above_the_shoulder() {
+        let summary = summarise_waves(&[(0.3, 0.1), (0.2, -0.1)]);
+        assert_eq!(summary.waves, 2);
+        assert!((summary.real_peak_above_shoulder_m.unwrap() - 0.25).abs() < 1e-6);
+        assert!(summary.reconstructed_peak_above_shoulder_m.unwrap().abs() < 1e-6);
+        assert_eq!(summary.real_above_shoulder, Some(100.0));
+        assert_eq!(summary.reconstructed_above_shoulder, Some(50.0));
+        assert_eq!(summarise_waves(&[]).real_above_shoulder, None);
+    }
+}
