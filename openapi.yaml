@@ -818,7 +818,7 @@ components:
             Joint positions [frames][22][3] (metres, Y up), at least 5 frames (features, one token
             per 4 of them, are taken between frames); give exactly one of joints, features, tokens.
           minItems: 5
-          maxItems: 456
+          maxItems: 452
         features:
           type:
           - array
@@ -834,7 +834,7 @@ components:
             maxItems: 263
           description: HumanML3D features [frames][263] (not normalised), at least 4 frames.
           minItems: 4
-          maxItems: 455
+          maxItems: 451
         tokens:
           type:
           - array
@@ -846,7 +846,7 @@ components:
             maximum: 255
           description: Human motion codes (codebook indices, see GET /v1/models).
           minItems: 1
-          maxItems: 113
+          maxItems: 112
         options:
           $ref: '#/components/schemas/GenerationOptions'
       additionalProperties: false
@@ -1127,7 +1127,7 @@ components:
             Body velocities [frames][3] = (v_forward, v_left, yaw_rate) at 20 fps, at least 4 frames;
             or give tokens.
           minItems: 4
-          maxItems: 455
+          maxItems: 451
         tokens:
           type:
           - array
@@ -1139,7 +1139,7 @@ components:
             maximum: 127
           description: Robot motion codes (codebook indices).
           minItems: 1
-          maxItems: 113
+          maxItems: 112
         options:
           $ref: '#/components/schemas/GenerationOptions'
       additionalProperties: false

@@ -367,13 +367,14 @@ async fn lengths_past_the_bundle_limits_are_held_to_them() {
     let prompt = b["stats"]["prompt_tokens"].as_u64().unwrap();
     assert!(prompt <= models["limits"]["max_prompt_tokens"].as_u64().unwrap());
     // min_tokens past the limit holds the end token back to the end: the answer runs to the
-    // task's answer limit (the gait token, the motion tokens and the end token's slot).
+    // task's answer limit (the gait token and max_robot_tokens codes, no more).
     let sample = &b["samples"][0];
     assert_eq!(sample["finish_reason"], "length");
     assert_eq!(
         b["stats"]["generated_tokens"].as_u64().unwrap() as usize,
-        limit + 2
+        limit + 1
     );
+    assert_eq!(sample["tokens"].as_array().unwrap().len(), limit);
     let (s, b) = server
         .post("/v1/robot/motion", json!({"text": "walk forward"}))
         .await;

@@ -665,7 +665,11 @@ mod tests {
         let (_dir, bundle) = bundle();
         let m = &bundle.config.motion;
         let limit = |task, forced| default_max_tokens(&bundle, task, forced);
-        assert_eq!(limit(Task::Robot, false), m.max_robot_tokens + 1, "gait + codes");
+        assert_eq!(
+            limit(Task::Robot, false),
+            m.max_robot_tokens + 1,
+            "gait + codes"
+        );
         assert_eq!(limit(Task::Robot, true), m.max_robot_tokens);
         assert_eq!(limit(Task::Goal, false), m.max_robot_tokens);
         assert_eq!(limit(Task::Human, false), m.max_human_tokens);

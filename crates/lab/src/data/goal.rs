@@ -166,7 +166,11 @@ mod tests {
         );
         let ids: std::collections::BTreeSet<&str> = goals.iter().map(|g| g.id.as_str()).collect();
         assert_eq!(ids.len(), goals.len(), "ids are unique");
-        assert_eq!(goals, goal_samples(&robot, &grid, 9).unwrap(), "deterministic");
+        assert_eq!(
+            goals,
+            goal_samples(&robot, &grid, 9).unwrap(),
+            "deterministic"
+        );
     }
 
     #[test]
@@ -186,9 +190,13 @@ mod tests {
             .collect();
         assert!(!near.is_empty(), "some held-out cells lie within reach");
         let train = goal_samples(&generate_robot_samples(9, Split::Train, 120), &grid, 9).unwrap();
-        assert!(train.iter().all(|g| !g.held_out_cell && !is_held_out_cell(g.cell)));
+        assert!(train
+            .iter()
+            .all(|g| !g.held_out_cell && !is_held_out_cell(g.cell)));
         let test = goal_samples(&generate_robot_samples(9, Split::Test, 120), &grid, 9).unwrap();
         assert!(test.iter().any(|g| g.held_out_cell));
-        assert!(test.iter().all(|g| g.held_out_cell == is_held_out_cell(g.cell)));
+        assert!(test
+            .iter()
+            .all(|g| g.held_out_cell == is_held_out_cell(g.cell)));
     }
 }

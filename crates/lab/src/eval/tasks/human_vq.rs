@@ -17,7 +17,10 @@ const WRISTS: [usize; 2] = [20, 21];
 
 pub(in crate::eval) fn human_vq(cx: &Context, data: &EvalData) -> HumanVqReport {
     let indices = spread_indices(data.human.len(), cx.options.limit);
-    cx.note(&format!("human VQ-VAE reconstruction: {} motions", indices.len()));
+    cx.note(&format!(
+        "human VQ-VAE reconstruction: {} motions",
+        indices.len()
+    ));
     let (mut sums, mut relative) = ([0f64; JOINT_COUNT], [0f64; JOINT_COUNT]);
     let (mut frames, mut failed) = (0usize, 0usize);
     let mut waves = Vec::new();
@@ -66,9 +69,16 @@ fn reconstruct(cx: &Context, sample: &HumanSample) -> Option<(Vec<Pose>, Vec<Pos
     let tokenizer = &cx.bundle.human;
     let frames = sample.features.len() / FEATURE_DIM;
     let device = candle_core::Device::Cpu;
-    let features = candle_core::Tensor::from_slice(&sample.features, (frames, FEATURE_DIM), &device).ok()?;
+    let features =
+        candle_core::Tensor::from_slice(&sample.features, (frames, FEATURE_DIM), &device).ok()?;
     let codes = tokenizer.encode(&features).ok()?;
-    let decoded: Vec<f32> = tokenizer.decode(&codes).ok()?.flatten_all().ok()?.to_vec1().ok()?;
+    let decoded: Vec<f32> = tokenizer
+        .decode(&codes)
+        .ok()?
+        .flatten_all()
+        .ok()?
+        .to_vec1()
+        .ok()?;
     let mut real = recover_from_ric(&sample.features).ok()?;
     let mut recon = recover_from_ric(&decoded).ok()?;
     let n = real.len().min(recon.len());
