@@ -98,35 +98,29 @@ pub fn goal_samples(
 /// prefixes and sub-segments (drawn from a stream keyed by the sample's id).
 fn stretches(sample: &RobotSample, seed: u64) -> Vec<(usize, usize)> {
     let frames = sample.velocities.len();
-    let mut out = vec![(0, frames)];
+    let whole = (0, frames);
     if frames < MIN_SEGMENT_FRAMES + SEGMENT_STEP_FRAMES {
-        return out;
+        return vec![whole];
     }
     let mut rng = keyed_rng(seed, Stream::Goal, &sample.id);
     let steps = frames / SEGMENT_STEP_FRAMES;
     let min_steps = MIN_SEGMENT_FRAMES / SEGMENT_STEP_FRAMES;
+    let mut cuts = std::collections::BTreeSet::new();
     for k in 0..SEGMENTS_PER_TRAJECTORY {
         let start_step = if k % 2 == 0 {
             0
         } else {
             below(&mut rng, steps - min_steps + 1)
         };
-        let longest = steps - start_step;
-        let len_steps = min_steps + below(&mut rng, longest - min_steps + 1);
+        let len_steps = min_steps + below(&mut rng, steps - start_step - min_steps + 1);
         let start = start_step * SEGMENT_STEP_FRAMES;
         let end = (start + len_steps * SEGMENT_STEP_FRAMES).min(frames);
-        if end - start >= MIN_SEGMENT_FRAMES && (start, end) != (0, frames) {
-            out.push((start, end));
+        if end - start >= MIN_SEGMENT_FRAMES && (start, end) != whole {
+            cuts.insert((start, end));
         }
     }
-    out.sort_unstable();
-    out.dedup();
-    // The whole trajectory keeps the first place (and the unsuffixed id).
-    if let Some(i) = out.iter().position(|&r| r == (0, frames)) {
-        out.remove(i);
-    }
-    out.insert(0, (0, frames));
-    out
+    // The whole trajectory first: it keeps the unsuffixed id.
+    std::iter::once(whole).chain(cuts).collect()
 }
 
 #[cfg(test)]
