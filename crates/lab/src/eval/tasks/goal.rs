@@ -76,19 +76,17 @@ pub(in crate::eval) fn goal_reaching(cx: &Context, data: &EvalData) -> GoalRepor
     for (&cell, outs) in cells.iter().zip(&results) {
         let centre = grid.cell_center(cell).ok();
         let mut group = Vec::new();
+        let is_held_out = held_out.contains(&cell);
         for out in outs {
             total += 1;
+            total_held_out += usize::from(is_held_out);
             let Ok(Sample::Robot(s)) = out else {
                 failed += 1;
-                total_held_out += usize::from(held_out.contains(&cell));
                 continue;
             };
             let hit = usize::from(s.goal.as_ref().is_some_and(|g| g.reached));
             reached += hit;
-            if held_out.contains(&cell) {
-                reached_held_out += hit;
-                total_held_out += 1;
-            }
+            reached_held_out += if is_held_out { hit } else { 0 };
             if let Some((x, y)) = centre {
                 let d = f64::from(s.end_pose.x - x).hypot(f64::from(s.end_pose.y - y));
                 if d.is_finite() {

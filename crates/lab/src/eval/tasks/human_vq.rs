@@ -1,16 +1,19 @@
 //! The human VQ-VAE on its own: every motion of the split encoded and decoded, joint positions
 //! recovered from the real and the reconstructed features; the mean position error of each
-//! joint (as recovered, so the root trajectory's drift counts, and relative to the pelvis), and for each wave how far above its shoulder the waving wrist gets in both (what a
-//! gesture needs of the tokenizer before the GPT can produce it).
+//! joint (as recovered, so the root trajectory's drift counts, and relative to the pelvis),
+//! and for each wave how far above its shoulder the waving wrist gets in both (what a gesture
+//! needs of the tokenizer before the GPT can produce it).
 
-use motionglot_core::motion::human::{recover_from_ric, Pose, JOINT_COUNT, JOINT_NAMES};
+use motionglot_core::motion::human::{
+    recover_from_ric, Pose, FEATURE_DIM, JOINT_COUNT, JOINT_NAMES,
+};
+use motionglot_core::motion::vec3::{norm, sub};
 
 use crate::data::{Action, HumanSample, Side};
 use crate::eval::data::spread_indices;
 use crate::eval::report::{HumanVqReport, JointError, WaveHeights};
 use crate::eval::{Context, EvalData};
 
-const FEATURE_DIM: usize = 263;
 /// Joint indices of the shoulders and wrists (SMPL order), left then right.
 const SHOULDERS: [usize; 2] = [16, 17];
 const WRISTS: [usize; 2] = [20, 21];
@@ -32,9 +35,9 @@ pub(in crate::eval) fn human_vq(cx: &Context, data: &EvalData) -> HumanVqReport 
         };
         for (a, b) in real.iter().zip(&recon) {
             for joint in 0..JOINT_COUNT {
-                sums[joint] += f64::from(distance(a[joint], b[joint]));
-                let (ra, rb) = (minus(a[joint], a[0]), minus(b[joint], b[0]));
-                relative[joint] += f64::from(distance(ra, rb));
+                sums[joint] += f64::from(norm(sub(a[joint], b[joint])));
+                let (ra, rb) = (sub(a[joint], a[0]), sub(b[joint], b[0]));
+                relative[joint] += f64::from(norm(sub(ra, rb)));
             }
         }
         frames += real.len().min(recon.len());
@@ -85,14 +88,6 @@ fn reconstruct(cx: &Context, sample: &HumanSample) -> Option<(Vec<Pose>, Vec<Pos
     real.truncate(n);
     recon.truncate(n);
     Some((real, recon))
-}
-
-fn minus(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn distance(a: [f32; 3], b: [f32; 3]) -> f32 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
 /// For each wave of `sample`: the highest the waving wrist gets above its shoulder (m, y up)
