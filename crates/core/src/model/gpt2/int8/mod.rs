@@ -4,12 +4,13 @@
 //! candle's quantized matmul does one block dot product per (activation row, weight column), so
 //! every weight byte is read again for every row of a batch. Here weights are repacked into
 //! panels of [`PANEL`] output columns whose bytes a register-blocked microkernel reuses across
-//! up to [`MAX_TILE_ROWS`] activation rows, with AVX-512 VNNI, AVX2 or portable code chosen at
-//! run time. All three compute the same integer block dot products and scale them in the same
+//! up to [`MAX_TILE_ROWS`] activation rows, with AVX-512 VNNI, AVX-512 BW, AVX2 or portable code
+//! chosen at run time. All four compute the same integer block dot products and scale them in the same
 //! order, so their outputs are bit-identical.
 
 mod avx2;
 mod avx512;
+mod avx512bw;
 mod scalar;
 
 use std::mem::MaybeUninit;
@@ -101,6 +102,7 @@ pub(super) enum Activation {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Isa {
     Avx512Vnni,
+    Avx512Bw,
     Avx2,
     Scalar,
 }
@@ -112,6 +114,9 @@ impl Isa {
         {
             if avx512::available() {
                 return Isa::Avx512Vnni;
+            }
+            if avx512bw::available() {
+                return Isa::Avx512Bw;
             }
             if avx2::available() {
                 return Isa::Avx2;
@@ -128,6 +133,9 @@ impl Isa {
         {
             if avx2::available() {
                 all.push(Isa::Avx2);
+            }
+            if avx512bw::available() {
+                all.push(Isa::Avx512Bw);
             }
             if avx512::available() {
                 all.push(Isa::Avx512Vnni);
@@ -311,6 +319,9 @@ impl PanelJob<'_> {
             Isa::Avx512Vnni => unsafe { avx512::panel(self, panel) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above.
+            Isa::Avx512Bw => unsafe { avx512bw::panel(self, panel) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
             Isa::Avx2 => unsafe { avx2::panel(self, panel) },
             _ => scalar::panel(self, panel),
         }
@@ -479,6 +490,36 @@ mod tests {
                 let out = product(&matrix, &activations, None, Activation::Identity, isa);
                 assert_eq!(out, expected, "{isa:?} rows {rows} outputs {outputs}");
             }
+        }
+    }
+
+    #[test]
+    fn the_largest_bytes_do_not_saturate_any_kernel() {
+        // Pairs of 127 x 127 (and -127 x -127) are where 16-bit intermediate sums would clip.
+        let (rows, outputs, blocks) = (5, 40, 2);
+        let depth = blocks * BLOCK;
+        let weights: Vec<i8> = (0..outputs * depth)
+            .map(|i| if (i / 7) % 2 == 0 { 127 } else { -127 })
+            .collect();
+        let matrix = Q8Matrix::pack(&weights, &vec![1.0; outputs * blocks], outputs, blocks);
+        let values: Vec<i8> = (0..rows * depth)
+            .map(|i| if (i / 5) % 2 == 0 { 127 } else { -127 })
+            .collect();
+        let activations = unit_rows(values, rows, blocks);
+        let expected: Vec<f32> = (0..rows * outputs)
+            .map(|i| {
+                let (r, o) = (i / outputs, i % outputs);
+                let a = &activations.values[r * depth..][..depth];
+                let w = &weights[o * depth..][..depth];
+                a.iter()
+                    .zip(w)
+                    .map(|(&x, &y)| x as i32 * y as i32)
+                    .sum::<i32>() as f32
+            })
+            .collect();
+        for isa in Isa::all_available() {
+            let out = product(&matrix, &activations, None, Activation::Identity, isa);
+            assert_eq!(out, expected, "{isa:?}");
         }
     }
 

@@ -1,0 +1,91 @@
+//! The AVX-512 microkernel for CPUs without VNNI (Skylake-SP and the like): the same panels
+//! and register blocking as the VNNI kernel, with `vpdpbusd` spelled out. The offset weight
+//! bytes are turned back into signed ones, given the sign of the activation they meet, and
+//! multiplied by its magnitude with `vpmaddubsw` (at most 2 x 127 x 127 per pair, so nothing
+//! saturates), then `vpmaddwd` by ones sums each column's four products into its 32-bit lane.
+//! Those sums are the true products, so no offset correction is added.
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+#[cfg(target_arch = "x86_64")]
+use super::{for_each_row_tile, PanelJob, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES};
+
+#[cfg(target_arch = "x86_64")]
+pub(super) fn available() -> bool {
+    is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bw")
+}
+
+/// # Safety
+/// The CPU must have the features checked by [`available`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw")]
+pub(super) unsafe fn panel(job: &PanelJob<'_>, panel: usize) {
+    for_each_row_tile!(job.activations.rows, |row, ROWS| {
+        let mut tile = tile::<ROWS>(job, panel, row);
+        job.store(&mut tile, row, panel);
+    });
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw")]
+fn tile<const ROWS: usize>(job: &PanelJob<'_>, panel: usize, row: usize) -> [[f32; PANEL]; ROWS] {
+    let (weights, scales) = (
+        job.weights.panel_weights(panel),
+        job.weights.panel_scales(panel),
+    );
+    let acts = job.activations;
+    let to_signed = _mm512_set1_epi8(i8::MIN);
+    let ones = _mm512_set1_epi16(1);
+    let zero = _mm512_setzero_si512();
+    let mut sums = [[_mm512_setzero_ps(); 2]; ROWS];
+    for block in 0..job.weights.blocks {
+        let block_weights = &weights[block * PANEL_BLOCK_BYTES..][..PANEL_BLOCK_BYTES];
+        let mut dots = [[_mm512_setzero_si512(); 2]; ROWS];
+        for group in 0..GROUPS_PER_BLOCK {
+            let bytes = &block_weights[group * PANEL * GROUP..][..PANEL * GROUP];
+            // SAFETY: `bytes` holds 128 bytes, two unaligned 64-byte loads.
+            let signed = unsafe {
+                [
+                    _mm512_xor_si512(_mm512_loadu_si512(bytes.as_ptr().cast()), to_signed),
+                    _mm512_xor_si512(_mm512_loadu_si512(bytes.as_ptr().add(64).cast()), to_signed),
+                ]
+            };
+            for (r, dot) in dots.iter_mut().enumerate() {
+                let a = _mm512_set1_epi32(acts.group_lane(row + r, block, group));
+                let magnitude = _mm512_abs_epi8(a);
+                let negative = _mm512_movepi8_mask(a);
+                for half in 0..2 {
+                    let w = _mm512_mask_sub_epi8(signed[half], negative, zero, signed[half]);
+                    let pairs = _mm512_maddubs_epi16(magnitude, w);
+                    dot[half] = _mm512_add_epi32(dot[half], _mm512_madd_epi16(pairs, ones));
+                }
+            }
+        }
+        let block_scales = &scales[block * PANEL..][..PANEL];
+        // SAFETY: `block_scales` holds 32 f16 values, two unaligned 32-byte loads.
+        let column_scales = unsafe {
+            [
+                _mm512_cvtph_ps(_mm256_loadu_si256(block_scales.as_ptr().cast())),
+                _mm512_cvtph_ps(_mm256_loadu_si256(block_scales.as_ptr().add(16).cast())),
+            ]
+        };
+        for r in 0..ROWS {
+            let row_scale = _mm512_set1_ps(acts.scale(row + r, block));
+            for half in 0..2 {
+                let scale = _mm512_mul_ps(column_scales[half], row_scale);
+                let dot = _mm512_cvtepi32_ps(dots[r][half]);
+                sums[r][half] = _mm512_fmadd_ps(dot, scale, sums[r][half]);
+            }
+        }
+    }
+    let mut tile = [[0f32; PANEL]; ROWS];
+    for r in 0..ROWS {
+        // SAFETY: each row of `tile` holds 32 f32, two unaligned 64-byte stores.
+        unsafe {
+            _mm512_storeu_ps(tile[r].as_mut_ptr(), sums[r][0]);
+            _mm512_storeu_ps(tile[r].as_mut_ptr().add(16), sums[r][1]);
+        }
+    }
+    tile
+}
