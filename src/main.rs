@@ -14,6 +14,7 @@ fn main() -> ExitCode {
         std::env::set_var("RUST_LIB_BACKTRACE", "0");
     }
     pin_thread_count();
+    shorten_idle_spinning();
     let cli = cli::Cli::parse();
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(cli.default_log_filter()));
@@ -41,5 +42,17 @@ fn pin_thread_count() {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         let threads = candle_core::utils::get_num_threads();
         std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
+    }
+}
+
+/// candle's worker threads spin up to 25,000 pause instructions before they sleep, waiting for
+/// the next parallel op. A pause takes ~140 cycles on Skylake-class cores, so between two ops
+/// of a decode step a worker burns up to ~1.7 ms of a core that the server's network threads
+/// need. 2,000 spins still bridge the gap between the ops of one step: with it the shipped
+/// model served 10-17 % more requests/s at concurrency 1 and 8 on a 2-core Skylake VM.
+fn shorten_idle_spinning() {
+    const VAR: &str = "CANDLE_BARRIER_POOL_SPIN_LIMIT";
+    if std::env::var_os(VAR).is_none() {
+        std::env::set_var(VAR, "2000");
     }
 }

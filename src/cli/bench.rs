@@ -37,8 +37,8 @@ pub struct DecodeArgs {
     new_tokens: usize,
     #[arg(long, default_value_t = 16)]
     prompt_len: usize,
-    /// Precision of the GPT's dense-layer weights.
-    #[arg(long, value_enum, default_value = "f32")]
+    /// Precision of the GPT's dense-layer weights (default: the serving default).
+    #[arg(long, value_enum, default_value = "q8_0")]
     dtype: super::WeightDtype,
 }
 

@@ -47,8 +47,9 @@ pub struct LoadArgs {
     max_tokens: usize,
     #[arg(long, default_value = "walk forward, then turn left")]
     text: String,
-    /// Precision of the GPT's dense-layer weights (in-process server only).
-    #[arg(long, value_enum, default_value = "f32")]
+    /// Precision of the GPT's dense-layer weights (in-process server only; default: the
+    /// serving default).
+    #[arg(long, value_enum, default_value = "q8_0")]
     dtype: super::WeightDtype,
     /// Give up on a level after this many seconds.
     #[arg(long, default_value_t = 600)]

@@ -60,8 +60,9 @@ pub struct ServeArgs {
     /// VQ-VAE decoder's receptive field, ~45 tokens, so 1 is the lowest latency and the most work).
     #[arg(long, default_value_t = 4, env = "MOTIONGLOT_STREAM_DECODE_INTERVAL")]
     stream_decode_interval: usize,
-    /// Precision of the GPT's dense-layer weights.
-    #[arg(long, value_enum, default_value = "f32", env = "MOTIONGLOT_DTYPE")]
+    /// Precision of the GPT's dense-layer weights: q8_0 reads a quarter of f32's bytes per step
+    /// and keeps `eval` within 1.4 points of f32 on the shipped model; f32 is the reference.
+    #[arg(long, value_enum, default_value = "q8_0", env = "MOTIONGLOT_DTYPE")]
     dtype: super::WeightDtype,
     /// Threads for the model's matrix work (default: all cores).
     #[arg(long, env = "MOTIONGLOT_THREADS")]

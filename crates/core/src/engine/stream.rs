@@ -56,7 +56,8 @@ pub struct DueDecode {
 }
 
 /// Each windowed decode recomputes the decoder's whole receptive field (about 45 tokens for
-/// T2M-GPT shapes) to release a few frames, so codes are decoded `interval` at a time.
+/// T2M-GPT shapes) to release a few frames, so codes are decoded `interval` at a time once the
+/// first frames are out.
 pub struct SampleStream {
     decoder: Option<StreamingDecoder>,
     pending: Vec<u32>,
@@ -115,9 +116,14 @@ impl SampleStream {
         let Some(decoder) = self.decoder.as_mut().filter(|_| !self.ended) else {
             return Ok(None);
         };
+        // Until the first frames go out, codes are handed over as they come, so that the first
+        // chunk leaves on the step its frames become final rather than up to `interval - 1`
+        // steps later (no decode runs before then: the window is empty).
+        let first_chunk = decoder.frames_emitted() == 0;
         self.pending.extend(code);
         let mut windows = Vec::new();
-        if self.pending.len() >= self.interval || ended {
+        if self.pending.len() >= self.interval || ended || (first_chunk && !self.pending.is_empty())
+        {
             decoder.append(&std::mem::take(&mut self.pending))?;
             // At the end, the frames that the last codes made final are released on their own
             // (the window of a stream that goes on), then the rest; the client gets one chunk.
@@ -414,6 +420,30 @@ mod tests {
                 next += chunk.frames();
             }
         }
+    }
+
+    #[test]
+    fn the_first_chunk_leaves_on_the_step_its_frames_become_final() {
+        let (_dir, bundle) = bundle();
+        let reach = bundle.robot.vqvae.reach();
+        let needed = (1..64).find(|&n| reach.frames_final_after(n) > 0).unwrap();
+        let interval = 4;
+        assert!(
+            needed % interval != 0,
+            "pick an interval that does not divide {needed}, or the test shows nothing"
+        );
+        let mut stream =
+            SampleStream::new(&bundle, OutputKind::RobotMotion, interval, None).unwrap();
+        let mut first = None;
+        for step in 1..=40 {
+            if let Some(due) = stream.advance(Some((step % 7) as u32), false).unwrap() {
+                let decoded = decode_due(&bundle, &[&due]).unwrap().remove(0);
+                if stream.release(&bundle, due, decoded).unwrap().is_some() && first.is_none() {
+                    first = Some(step);
+                }
+            }
+        }
+        assert_eq!(first, Some(needed));
     }
 
     #[test]
