@@ -155,7 +155,8 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
         print_json(&json!({
             "bundle": bundle_name,
             "protocol": format!("{:?}", args.protocol),
-            "dtype": format!("{:?}", args.dtype),
+            // Only known of the in-process server.
+            "dtype": args.url.is_none().then(|| format!("{:?}", args.dtype)),
             "concurrency": concurrency,
             "requests": timings.len(),
             "errors": errors,
