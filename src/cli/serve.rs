@@ -56,9 +56,11 @@ pub struct ServeArgs {
     /// Longest total time of a request, in milliseconds (then 504).
     #[arg(long, default_value_t = 120_000, env = "MOTIONGLOT_REQUEST_TIMEOUT_MS")]
     request_timeout_ms: u64,
-    /// Streaming requests decode motion every this many tokens (each decode recomputes the
-    /// VQ-VAE decoder's receptive field, ~45 tokens, so 1 is the lowest latency and the most work).
-    #[arg(long, default_value_t = 4, env = "MOTIONGLOT_STREAM_DECODE_INTERVAL")]
+    /// Streaming requests decode motion every this many tokens once their first chunk is out
+    /// (each decode recomputes the VQ-VAE decoder's receptive field, ~45 tokens, so 1 is the
+    /// lowest latency and the most work; the first chunk leaves as soon as its frames are final
+    /// whatever the interval). 8 codes are 1.6 s of motion at 20 fps.
+    #[arg(long, default_value_t = 8, env = "MOTIONGLOT_STREAM_DECODE_INTERVAL")]
     stream_decode_interval: usize,
     /// Precision of the GPT's dense-layer weights: q8_0 reads a quarter of f32's bytes per step
     /// and keeps `eval` within 1.4 points of f32 on the shipped model; f32 is the reference.

@@ -47,7 +47,7 @@ impl Default for EngineConfig {
             max_batch_tokens: 32 * 256,
             max_queue_wait: Duration::from_secs(30),
             max_request_time: Duration::from_secs(120),
-            stream_decode_interval: 4,
+            stream_decode_interval: 8,
         }
     }
 }
