@@ -1,9 +1,10 @@
 //! The AVX-512 microkernel for CPUs without VNNI (Skylake-SP and the like): the same panels
 //! and register blocking as the VNNI kernel, with `vpdpbusd` spelled out. The offset weight
-//! bytes are turned back into signed ones, given the sign of the activation they meet, and
-//! multiplied by its magnitude with `vpmaddubsw` (at most 2 x 127 x 127 per pair, so nothing
-//! saturates), then `vpmaddwd` by ones sums each column's four products into its 32-bit lane.
-//! Those sums are the true products, so no offset correction is added.
+//! bytes are turned back into signed ones; the activation they meet takes each weight's sign
+//! and `vpmaddubsw` multiplies it by the weight's magnitude (at most 2 x 127 x 127 per pair, so
+//! nothing saturates), then `vpmaddwd` by ones sums each column's four products into its 32-bit
+//! lane. Magnitudes and signs are worked out once per group for all the tile's rows. The sums
+//! are the true products, so no offset correction is added.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
@@ -44,20 +45,27 @@ fn tile<const ROWS: usize>(job: &PanelJob<'_>, panel: usize, row: usize) -> [[f3
         let mut dots = [[_mm512_setzero_si512(); 2]; ROWS];
         for group in 0..GROUPS_PER_BLOCK {
             let bytes = &block_weights[group * PANEL * GROUP..][..PANEL * GROUP];
+            // Shared by the tile's rows: each weight's magnitude and sign.
             // SAFETY: `bytes` holds 128 bytes, two unaligned 64-byte loads.
-            let signed = unsafe {
-                [
+            let (magnitudes, negative) = unsafe {
+                let signed = [
                     _mm512_xor_si512(_mm512_loadu_si512(bytes.as_ptr().cast()), to_signed),
                     _mm512_xor_si512(_mm512_loadu_si512(bytes.as_ptr().add(64).cast()), to_signed),
-                ]
+                ];
+                (
+                    [_mm512_abs_epi8(signed[0]), _mm512_abs_epi8(signed[1])],
+                    [
+                        _mm512_movepi8_mask(signed[0]),
+                        _mm512_movepi8_mask(signed[1]),
+                    ],
+                )
             };
             for (r, dot) in dots.iter_mut().enumerate() {
                 let a = _mm512_set1_epi32(acts.group_lane(row + r, block, group));
-                let magnitude = _mm512_abs_epi8(a);
-                let negative = _mm512_movepi8_mask(a);
                 for half in 0..2 {
-                    let w = _mm512_mask_sub_epi8(signed[half], negative, zero, signed[half]);
-                    let pairs = _mm512_maddubs_epi16(magnitude, w);
+                    // w * a = |w| * (a with w's sign): |w| <= 127 is a valid unsigned operand.
+                    let a = _mm512_mask_sub_epi8(a, negative[half], zero, a);
+                    let pairs = _mm512_maddubs_epi16(magnitudes[half], a);
                     dot[half] = _mm512_add_epi32(dot[half], _mm512_madd_epi16(pairs, ones));
                 }
             }
