@@ -1,8 +1,13 @@
-//! The two loops of attention — a query against a block of 16 transposed keys, and the
-//! score-weighted sum of value rows — for the vector units the CPU has, with a portable
-//! version that the others must agree with (tests).
+//! Both loops of attention are one operation — adding `sum_i s[i] * rows[i * stride ..][..16]`
+//! into 16 outputs: a query against a block of 16 transposed keys (stride 16, one row per
+//! channel) and the score-weighted sum of value rows (stride `n_embd`, 16 channels at a time).
+//! It is written for the vector units the CPU has, with a portable version that the others
+//! must agree with (tests).
 
 use super::{AttentionShape, LayerCache, KEY_BLOCK};
+
+/// Outputs of one [`Isa::weighted_rows`] call: one AVX-512 register.
+const LANES: usize = 16;
 
 /// Fills the scores (`stride` per head) and adds the attended values into `out`.
 pub(super) fn attend(
@@ -22,23 +27,24 @@ pub(super) fn attend(
         let q = &query[h * d..(h + 1) * d];
         for (block, block_scores) in head_scores.chunks_exact_mut(KEY_BLOCK).enumerate() {
             let keys = &cache.keys[block * block_len + h * d * KEY_BLOCK..][..d * KEY_BLOCK];
-            let sums = isa.block_dot(q, keys);
-            for (s, sum) in block_scores.iter_mut().zip(sums) {
-                *s = sum * shape.scale;
+            block_scores.fill(0.0);
+            isa.weighted_rows(q, keys, KEY_BLOCK, block_scores);
+            for s in block_scores.iter_mut() {
+                *s *= shape.scale;
             }
         }
         softmax(&mut head_scores[..visible]);
     }
-    let values = &cache.values[..visible * c];
     for (h, head_scores) in scores.chunks_exact(stride).enumerate() {
-        let channels = h * d..(h + 1) * d;
-        isa.weighted_sum(
-            &head_scores[..visible],
-            values,
-            c,
-            channels.start,
-            &mut out[channels],
-        );
+        for first in (h * d..(h + 1) * d).step_by(LANES) {
+            let width = LANES.min((h + 1) * d - first);
+            isa.weighted_rows(
+                &head_scores[..visible],
+                &cache.values[first..],
+                c,
+                &mut out[first..first + width],
+            );
+        }
     }
 }
 
@@ -78,59 +84,29 @@ impl Isa {
         Isa::Portable
     }
 
-    /// `q . key` for each of the 16 positions of a key block (`keys`: per channel, the
-    /// channel's value at the 16 positions).
-    fn block_dot(self, q: &[f32], keys: &[f32]) -> [f32; KEY_BLOCK] {
-        debug_assert_eq!(keys.len(), q.len() * KEY_BLOCK);
-        match self {
-            // SAFETY: `detect` only picks an ISA the CPU has; `keys` holds 16 values per
-            // channel of `q`, which is all the kernels read.
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => unsafe { x86::block_dot_avx512(q, keys) },
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: as above.
-            Isa::Avx2 => unsafe { x86::block_dot_avx2(q, keys) },
-            Isa::Portable => block_dot_portable(q, keys),
+    /// Adds `sum_i scalars[i] * rows[i * stride ..][..out.len()]` into `out` (at most 16).
+    fn weighted_rows(self, scalars: &[f32], rows: &[f32], stride: usize, out: &mut [f32]) {
+        assert!(out.len() <= LANES);
+        if let Some(last) = scalars.len().checked_sub(1) {
+            assert!(rows.len() >= last * stride + out.len());
         }
-    }
-
-    /// Adds `sum_t weights[t] * values[t * c + first ..][..out.len()]` into `out`.
-    fn weighted_sum(
-        self,
-        weights: &[f32],
-        values: &[f32],
-        c: usize,
-        first: usize,
-        out: &mut [f32],
-    ) {
-        assert!(values.len() >= weights.len() * c && first + out.len() <= c);
         match self {
-            // SAFETY: `detect` only picks an ISA the CPU has; the assert keeps every read
-            // inside `values`.
+            // SAFETY: `detect` only picks an ISA the CPU has; the asserts keep every read
+            // inside `rows`.
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => unsafe { x86::weighted_sum_avx512(weights, values, c, first, out) },
+            Isa::Avx512 => unsafe { x86::weighted_rows_avx512(scalars, rows, stride, out) },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as above.
-            Isa::Avx2 => unsafe { x86::weighted_sum_avx2(weights, values, c, first, out) },
-            Isa::Portable => weighted_sum_portable(weights, values, c, first, out),
+            Isa::Avx2 => unsafe { x86::weighted_rows_avx2(scalars, rows, stride, out) },
+            Isa::Portable => weighted_rows_portable(scalars, rows, stride, out),
         }
     }
 }
 
-fn block_dot_portable(q: &[f32], keys: &[f32]) -> [f32; KEY_BLOCK] {
-    let mut sums = [0f32; KEY_BLOCK];
-    for (&qj, channel) in q.iter().zip(keys.chunks_exact(KEY_BLOCK)) {
-        for (s, &k) in sums.iter_mut().zip(channel) {
-            *s += qj * k;
-        }
-    }
-    sums
-}
-
-fn weighted_sum_portable(weights: &[f32], values: &[f32], c: usize, first: usize, out: &mut [f32]) {
-    for (&w, row) in weights.iter().zip(values.chunks_exact(c)) {
-        for (o, &x) in out.iter_mut().zip(&row[first..]) {
-            *o += w * x;
+fn weighted_rows_portable(scalars: &[f32], rows: &[f32], stride: usize, out: &mut [f32]) {
+    for (i, &s) in scalars.iter().enumerate() {
+        for (o, &x) in out.iter_mut().zip(&rows[i * stride..]) {
+            *o += s * x;
         }
     }
 }
@@ -139,137 +115,74 @@ fn weighted_sum_portable(weights: &[f32], values: &[f32], c: usize, first: usize
 mod x86 {
     use std::arch::x86_64::*;
 
-    use super::KEY_BLOCK;
-
-    /// Four independent accumulators (channels j mod 4) so that the multiply-adds do not wait
-    /// on each other's latency.
+    /// Independent sums (rows i mod 4), so that the multiply-adds do not wait on each other's
+    /// latency; masked loads and stores for fewer than 16 outputs.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn block_dot_avx512(q: &[f32], keys: &[f32]) -> [f32; KEY_BLOCK] {
-        let k = keys.as_ptr();
+    pub(super) unsafe fn weighted_rows_avx512(
+        scalars: &[f32],
+        rows: &[f32],
+        stride: usize,
+        out: &mut [f32],
+    ) {
+        let mask: __mmask16 = if out.len() == 16 {
+            !0
+        } else {
+            (1u16 << out.len()) - 1
+        };
+        let base = rows.as_ptr();
         let mut acc = [_mm512_setzero_ps(); 4];
-        let mut j = 0;
-        while j + 4 <= q.len() {
-            for (i, a) in acc.iter_mut().enumerate() {
-                let row = _mm512_loadu_ps(k.add((j + i) * KEY_BLOCK));
-                *a = _mm512_fmadd_ps(_mm512_set1_ps(q[j + i]), row, *a);
+        let mut i = 0;
+        while i + 4 <= scalars.len() {
+            for (k, a) in acc.iter_mut().enumerate() {
+                let row = _mm512_maskz_loadu_ps(mask, base.add((i + k) * stride));
+                *a = _mm512_fmadd_ps(_mm512_set1_ps(scalars[i + k]), row, *a);
             }
-            j += 4;
+            i += 4;
         }
-        while j < q.len() {
-            let row = _mm512_loadu_ps(k.add(j * KEY_BLOCK));
-            acc[0] = _mm512_fmadd_ps(_mm512_set1_ps(q[j]), row, acc[0]);
-            j += 1;
+        while i < scalars.len() {
+            let row = _mm512_maskz_loadu_ps(mask, base.add(i * stride));
+            acc[0] = _mm512_fmadd_ps(_mm512_set1_ps(scalars[i]), row, acc[0]);
+            i += 1;
         }
-        let total = _mm512_add_ps(_mm512_add_ps(acc[0], acc[1]), _mm512_add_ps(acc[2], acc[3]));
-        let mut sums = [0f32; KEY_BLOCK];
-        _mm512_storeu_ps(sums.as_mut_ptr(), total);
-        sums
+        let sum = _mm512_add_ps(_mm512_add_ps(acc[0], acc[1]), _mm512_add_ps(acc[2], acc[3]));
+        let o = out.as_mut_ptr();
+        _mm512_mask_storeu_ps(o, mask, _mm512_add_ps(sum, _mm512_maskz_loadu_ps(mask, o)));
     }
 
+    /// Two registers of 8 outputs, two independent sums each (rows i mod 2); outputs beyond
+    /// whole registers go through the portable loop.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn block_dot_avx2(q: &[f32], keys: &[f32]) -> [f32; KEY_BLOCK] {
-        let k = keys.as_ptr();
-        // [accumulator][half of the block]
-        let mut acc = [[_mm256_setzero_ps(); 2]; 2];
-        let mut j = 0;
-        while j + 2 <= q.len() {
-            for (i, a) in acc.iter_mut().enumerate() {
-                let qj = _mm256_set1_ps(q[j + i]);
-                let row = k.add((j + i) * KEY_BLOCK);
-                a[0] = _mm256_fmadd_ps(qj, _mm256_loadu_ps(row), a[0]);
-                a[1] = _mm256_fmadd_ps(qj, _mm256_loadu_ps(row.add(8)), a[1]);
-            }
-            j += 2;
-        }
-        if j < q.len() {
-            let qj = _mm256_set1_ps(q[j]);
-            let row = k.add(j * KEY_BLOCK);
-            acc[0][0] = _mm256_fmadd_ps(qj, _mm256_loadu_ps(row), acc[0][0]);
-            acc[0][1] = _mm256_fmadd_ps(qj, _mm256_loadu_ps(row.add(8)), acc[0][1]);
-        }
-        let mut sums = [0f32; KEY_BLOCK];
-        _mm256_storeu_ps(sums.as_mut_ptr(), _mm256_add_ps(acc[0][0], acc[1][0]));
-        _mm256_storeu_ps(
-            sums.as_mut_ptr().add(8),
-            _mm256_add_ps(acc[0][1], acc[1][1]),
-        );
-        sums
-    }
-
-    /// 16 channels at a time (masked at the end of `out`), two accumulators over alternate
-    /// positions.
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn weighted_sum_avx512(
-        weights: &[f32],
-        values: &[f32],
-        c: usize,
-        first: usize,
+    pub(super) unsafe fn weighted_rows_avx2(
+        scalars: &[f32],
+        rows: &[f32],
+        stride: usize,
         out: &mut [f32],
     ) {
-        let v = values.as_ptr();
-        let mut channel = 0;
-        while channel < out.len() {
-            let width = (out.len() - channel).min(16);
-            let mask: __mmask16 = if width == 16 { !0 } else { (1u16 << width) - 1 };
-            let column = v.add(first + channel);
-            let mut acc = [_mm512_setzero_ps(); 2];
-            let mut t = 0;
-            while t + 2 <= weights.len() {
-                for (i, a) in acc.iter_mut().enumerate() {
-                    let row = _mm512_maskz_loadu_ps(mask, column.add((t + i) * c));
-                    *a = _mm512_fmadd_ps(_mm512_set1_ps(weights[t + i]), row, *a);
-                }
-                t += 2;
-            }
-            if t < weights.len() {
-                let row = _mm512_maskz_loadu_ps(mask, column.add(t * c));
-                acc[0] = _mm512_fmadd_ps(_mm512_set1_ps(weights[t]), row, acc[0]);
-            }
-            let o = out.as_mut_ptr().add(channel);
-            let sum = _mm512_add_ps(
-                _mm512_add_ps(acc[0], acc[1]),
-                _mm512_maskz_loadu_ps(mask, o),
-            );
-            _mm512_mask_storeu_ps(o, mask, sum);
-            channel += width;
-        }
-    }
-
-    /// 8 channels at a time (the last few plainly), two accumulators over alternate positions.
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn weighted_sum_avx2(
-        weights: &[f32],
-        values: &[f32],
-        c: usize,
-        first: usize,
-        out: &mut [f32],
-    ) {
-        let v = values.as_ptr();
-        let whole = out.len() / 8 * 8;
-        let mut channel = 0;
-        while channel < whole {
-            let column = v.add(first + channel);
+        let halves = out.len() / 8;
+        let base = rows.as_ptr();
+        for half in 0..halves {
+            let column = base.add(half * 8);
             let mut acc = [_mm256_setzero_ps(); 2];
-            let mut t = 0;
-            while t + 2 <= weights.len() {
-                for (i, a) in acc.iter_mut().enumerate() {
-                    let row = _mm256_loadu_ps(column.add((t + i) * c));
-                    *a = _mm256_fmadd_ps(_mm256_set1_ps(weights[t + i]), row, *a);
+            let mut i = 0;
+            while i + 2 <= scalars.len() {
+                for (k, a) in acc.iter_mut().enumerate() {
+                    let row = _mm256_loadu_ps(column.add((i + k) * stride));
+                    *a = _mm256_fmadd_ps(_mm256_set1_ps(scalars[i + k]), row, *a);
                 }
-                t += 2;
+                i += 2;
             }
-            if t < weights.len() {
-                let row = _mm256_loadu_ps(column.add(t * c));
-                acc[0] = _mm256_fmadd_ps(_mm256_set1_ps(weights[t]), row, acc[0]);
+            if i < scalars.len() {
+                let row = _mm256_loadu_ps(column.add(i * stride));
+                acc[0] = _mm256_fmadd_ps(_mm256_set1_ps(scalars[i]), row, acc[0]);
             }
-            let o = out.as_mut_ptr().add(channel);
+            let o = out.as_mut_ptr().add(half * 8);
             _mm256_storeu_ps(
                 o,
                 _mm256_add_ps(_mm256_add_ps(acc[0], acc[1]), _mm256_loadu_ps(o)),
             );
-            channel += 8;
         }
-        super::weighted_sum_portable(weights, values, c, first + whole, &mut out[whole..]);
+        let done = halves * 8;
+        super::weighted_rows_portable(scalars, &rows[done..], stride, &mut out[done..]);
     }
 }
 
@@ -296,29 +209,26 @@ mod tests {
     }
 
     #[test]
-    fn every_kernel_agrees_with_the_portable_loops() {
-        for d in [1, 3, 8, 32, 37, 64] {
-            let (q, keys) = (wave(d, 0.3), wave(d * KEY_BLOCK, 1.1));
-            let expected = block_dot_portable(&q, &keys);
-            for isa in available() {
-                for (a, b) in isa.block_dot(&q, &keys).iter().zip(&expected) {
-                    assert!((a - b).abs() < 1e-4, "{isa:?} d {d}: {a} vs {b}");
-                }
-            }
-        }
-        let c = 40;
-        for (positions, first, width) in [(1, 0, 40), (7, 3, 21), (16, 8, 32), (33, 0, 5)] {
-            let (weights, values) = (wave(positions, 0.7), wave(positions * c, 2.0));
+    fn every_kernel_agrees_with_the_portable_loop() {
+        // (rows, stride, outputs): key blocks of heads 1-64 wide, value chunks of 16 and less.
+        for (n, stride, width) in [
+            (1, 16, 16),
+            (3, 16, 16),
+            (37, 16, 16),
+            (64, 16, 16),
+            (1, 40, 5),
+            (7, 40, 13),
+            (33, 40, 16),
+            (16, 24, 8),
+        ] {
+            let (scalars, rows) = (wave(n, 0.7), wave((n - 1) * stride + width, 2.0));
             let mut expected = wave(width, 5.0);
-            weighted_sum_portable(&weights, &values, c, first, &mut expected);
+            weighted_rows_portable(&scalars, &rows, stride, &mut expected);
             for isa in available() {
                 let mut out = wave(width, 5.0);
-                isa.weighted_sum(&weights, &values, c, first, &mut out);
+                isa.weighted_rows(&scalars, &rows, stride, &mut out);
                 for (a, b) in out.iter().zip(&expected) {
-                    assert!(
-                        (a - b).abs() < 1e-4,
-                        "{isa:?} {positions} x {width}: {a} vs {b}"
-                    );
+                    assert!((a - b).abs() < 1e-4, "{isa:?} {n} x {width}: {a} vs {b}");
                 }
             }
         }

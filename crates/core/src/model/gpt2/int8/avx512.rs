@@ -7,7 +7,9 @@
 use std::arch::x86_64::*;
 
 #[cfg(target_arch = "x86_64")]
-use super::{for_each_row_tile, PanelJob, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES};
+use super::{
+    for_each_row_tile, PanelJob, Q8Rows, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES,
+};
 
 #[cfg(target_arch = "x86_64")]
 pub(super) fn available() -> bool {
@@ -57,23 +59,54 @@ fn tile<const ROWS: usize>(job: &PanelJob<'_>, panel: usize, row: usize) -> [[f3
                 dot[1] = _mm512_dpbusd_epi32(dot[1], high, a);
             }
         }
-        let block_scales = &scales[block * PANEL..][..PANEL];
-        // SAFETY: `block_scales` holds 32 f16 values, two unaligned 32-byte loads.
-        let column_scales = unsafe {
-            [
-                _mm512_cvtph_ps(_mm256_loadu_si256(block_scales.as_ptr().cast())),
-                _mm512_cvtph_ps(_mm256_loadu_si256(block_scales.as_ptr().add(16).cast())),
-            ]
-        };
-        for r in 0..ROWS {
-            let row_scale = _mm512_set1_ps(acts.scale(row + r, block));
-            for half in 0..2 {
-                let scale = _mm512_mul_ps(column_scales[half], row_scale);
-                let dot = _mm512_cvtepi32_ps(dots[r][half]);
-                sums[r][half] = _mm512_fmadd_ps(dot, scale, sums[r][half]);
-            }
+        add_scaled_block(
+            &scales[block * PANEL..][..PANEL],
+            acts,
+            row,
+            block,
+            &dots,
+            &mut sums,
+        );
+    }
+    rows_of(&sums)
+}
+
+/// Adds one block's integer dot products `dots` of the tile's rows, times the columns' scales
+/// (`block_scales`, 32 f16 values) and each row's scale, into `sums`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(super) fn add_scaled_block<const ROWS: usize>(
+    block_scales: &[u16],
+    acts: &Q8Rows,
+    row: usize,
+    block: usize,
+    dots: &[[__m512i; 2]; ROWS],
+    sums: &mut [[__m512; 2]; ROWS],
+) {
+    assert_eq!(block_scales.len(), PANEL);
+    // SAFETY: `block_scales` holds 32 f16 values, two unaligned 32-byte loads.
+    let column_scales = unsafe {
+        [
+            _mm512_cvtph_ps(_mm256_loadu_si256(block_scales.as_ptr().cast())),
+            _mm512_cvtph_ps(_mm256_loadu_si256(block_scales.as_ptr().add(16).cast())),
+        ]
+    };
+    for r in 0..ROWS {
+        let row_scale = _mm512_set1_ps(acts.scale(row + r, block));
+        for half in 0..2 {
+            let scale = _mm512_mul_ps(column_scales[half], row_scale);
+            let dot = _mm512_cvtepi32_ps(dots[r][half]);
+            sums[r][half] = _mm512_fmadd_ps(dot, scale, sums[r][half]);
         }
     }
+}
+
+/// The tile's sums as rows of 32 f32.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(super) fn rows_of<const ROWS: usize>(sums: &[[__m512; 2]; ROWS]) -> [[f32; PANEL]; ROWS] {
     let mut tile = [[0f32; PANEL]; ROWS];
     for r in 0..ROWS {
         // SAFETY: each row of `tile` holds 32 f32, two unaligned 64-byte stores.

@@ -10,6 +10,8 @@
 use std::arch::x86_64::*;
 
 #[cfg(target_arch = "x86_64")]
+use super::avx512::{add_scaled_block, rows_of};
+#[cfg(target_arch = "x86_64")]
 use super::{for_each_row_tile, PanelJob, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES};
 
 #[cfg(target_arch = "x86_64")]
@@ -70,30 +72,14 @@ fn tile<const ROWS: usize>(job: &PanelJob<'_>, panel: usize, row: usize) -> [[f3
                 }
             }
         }
-        let block_scales = &scales[block * PANEL..][..PANEL];
-        // SAFETY: `block_scales` holds 32 f16 values, two unaligned 32-byte loads.
-        let column_scales = unsafe {
-            [
-                _mm512_cvtph_ps(_mm256_loadu_si256(block_scales.as_ptr().cast())),
-                _mm512_cvtph_ps(_mm256_loadu_si256(block_scales.as_ptr().add(16).cast())),
-            ]
-        };
-        for r in 0..ROWS {
-            let row_scale = _mm512_set1_ps(acts.scale(row + r, block));
-            for half in 0..2 {
-                let scale = _mm512_mul_ps(column_scales[half], row_scale);
-                let dot = _mm512_cvtepi32_ps(dots[r][half]);
-                sums[r][half] = _mm512_fmadd_ps(dot, scale, sums[r][half]);
-            }
-        }
+        add_scaled_block(
+            &scales[block * PANEL..][..PANEL],
+            acts,
+            row,
+            block,
+            &dots,
+            &mut sums,
+        );
     }
-    let mut tile = [[0f32; PANEL]; ROWS];
-    for r in 0..ROWS {
-        // SAFETY: each row of `tile` holds 32 f32, two unaligned 64-byte stores.
-        unsafe {
-            _mm512_storeu_ps(tile[r].as_mut_ptr(), sums[r][0]);
-            _mm512_storeu_ps(tile[r].as_mut_ptr().add(16), sums[r][1]);
-        }
-    }
-    tile
+    rows_of(&sums)
 }

@@ -467,6 +467,22 @@ mod tests {
 
     /// With unit scales every output is a sum of integer dot products small enough to be exact
     /// in f32, so each kernel must give exactly the integer result.
+    /// Every row of `activations` times every row of `weights` (`outputs` rows), in integers.
+    fn integer_products(activations: &Q8Rows, weights: &[i8], outputs: usize) -> Vec<f32> {
+        let depth = activations.blocks * BLOCK;
+        (0..activations.rows * outputs)
+            .map(|i| {
+                let (r, o) = (i / outputs, i % outputs);
+                let a = &activations.values[r * depth..][..depth];
+                let w = &weights[o * depth..][..depth];
+                a.iter()
+                    .zip(w)
+                    .map(|(&x, &y)| x as i32 * y as i32)
+                    .sum::<i32>() as f32
+            })
+            .collect()
+    }
+
     #[test]
     fn every_kernel_gives_the_exact_integer_products() {
         for (rows, outputs, blocks) in [(1, 1, 1), (3, 31, 2), (8, 33, 3), (33, 100, 1), (5, 64, 4)]
@@ -475,17 +491,7 @@ mod tests {
             let weights = random_values(outputs * depth, 1);
             let matrix = Q8Matrix::pack(&weights, &vec![1.0; outputs * blocks], outputs, blocks);
             let activations = unit_rows(random_values(rows * depth, 2), rows, blocks);
-            let expected: Vec<f32> = (0..rows * outputs)
-                .map(|i| {
-                    let (r, o) = (i / outputs, i % outputs);
-                    let a = &activations.values[r * depth..][..depth];
-                    let w = &weights[o * depth..][..depth];
-                    a.iter()
-                        .zip(w)
-                        .map(|(&x, &y)| x as i32 * y as i32)
-                        .sum::<i32>() as f32
-                })
-                .collect();
+            let expected = integer_products(&activations, &weights, outputs);
             for isa in Isa::all_available() {
                 let out = product(&matrix, &activations, None, Activation::Identity, isa);
                 assert_eq!(out, expected, "{isa:?} rows {rows} outputs {outputs}");
@@ -506,17 +512,7 @@ mod tests {
             .map(|i| if (i / 5) % 2 == 0 { 127 } else { -127 })
             .collect();
         let activations = unit_rows(values, rows, blocks);
-        let expected: Vec<f32> = (0..rows * outputs)
-            .map(|i| {
-                let (r, o) = (i / outputs, i % outputs);
-                let a = &activations.values[r * depth..][..depth];
-                let w = &weights[o * depth..][..depth];
-                a.iter()
-                    .zip(w)
-                    .map(|(&x, &y)| x as i32 * y as i32)
-                    .sum::<i32>() as f32
-            })
-            .collect();
+        let expected = integer_products(&activations, &weights, outputs);
         for isa in Isa::all_available() {
             let out = product(&matrix, &activations, None, Activation::Identity, isa);
             assert_eq!(out, expected, "{isa:?}");
