@@ -1,6 +1,8 @@
 //! The ragged KV cache (one per sequence, any lengths side by side in a batch) and the
 //! attention of new tokens over it, computed on plain slices.
 
+mod kernels;
+
 use std::cell::RefCell;
 
 use candle_core::{Device, Tensor};
@@ -174,8 +176,6 @@ fn attend(
         kernels::attend(shape, query, cache, visible, stride, scores, out);
     });
 }
-
-mod kernels;
 
 #[cfg(test)]
 mod tests {
