@@ -10,9 +10,7 @@ use cli::LogFormat;
 fn main() -> ExitCode {
     // candle attaches a backtrace to every error when RUST_BACKTRACE is set, which buries the
     // message a user needs; panics keep their backtraces.
-    if std::env::var_os("RUST_LIB_BACKTRACE").is_none() {
-        std::env::set_var("RUST_LIB_BACKTRACE", "0");
-    }
+    default_env("RUST_LIB_BACKTRACE", || "0".to_string());
     pin_thread_count();
     shorten_idle_spinning();
     let cli = cli::Cli::parse();
@@ -39,10 +37,9 @@ fn main() -> ExitCode {
 /// of a small model's decode step. Counting once, before any thread starts, keeps the same
 /// default at the cost of one environment lookup per op.
 fn pin_thread_count() {
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        let threads = candle_core::utils::get_num_threads();
-        std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
-    }
+    default_env("RAYON_NUM_THREADS", || {
+        candle_core::utils::get_num_threads().to_string()
+    });
 }
 
 /// candle's worker threads spin up to 25,000 pause instructions before they sleep, waiting for
@@ -51,8 +48,12 @@ fn pin_thread_count() {
 /// need. 2,000 spins still bridge the gap between the ops of one step: with it the shipped
 /// model served 10-17 % more requests/s at concurrency 1 and 8 on a 2-core Skylake VM.
 fn shorten_idle_spinning() {
-    const VAR: &str = "CANDLE_BARRIER_POOL_SPIN_LIMIT";
-    if std::env::var_os(VAR).is_none() {
-        std::env::set_var(VAR, "2000");
+    default_env("CANDLE_BARRIER_POOL_SPIN_LIMIT", || "2000".to_string());
+}
+
+/// Sets `var` unless the user did; called before any thread starts.
+fn default_env(var: &str, value: impl FnOnce() -> String) {
+    if std::env::var_os(var).is_none() {
+        std::env::set_var(var, value());
     }
 }

@@ -38,7 +38,7 @@ pub struct DecodeArgs {
     #[arg(long, default_value_t = 16)]
     prompt_len: usize,
     /// Precision of the GPT's dense-layer weights (default: the serving default).
-    #[arg(long, value_enum, default_value = "q8_0")]
+    #[arg(long, value_enum, default_value = super::SERVING_DTYPE)]
     dtype: super::WeightDtype,
 }
 

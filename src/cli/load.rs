@@ -49,7 +49,7 @@ pub struct LoadArgs {
     text: String,
     /// Precision of the GPT's dense-layer weights (in-process server only; default: the
     /// serving default).
-    #[arg(long, value_enum, default_value = "q8_0")]
+    #[arg(long, value_enum, default_value = super::SERVING_DTYPE)]
     dtype: super::WeightDtype,
     /// Give up on a level after this many seconds.
     #[arg(long, default_value_t = 600)]

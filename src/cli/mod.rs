@@ -128,6 +128,10 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The weights `serve` runs by default, and so what the benchmarks measure unless told
+/// otherwise: `eval --dtype q8_0` stays within 1.4 points of f32 on the shipped model.
+const SERVING_DTYPE: &str = "q8_0";
+
 /// How the GPT's weights are stored (see `motionglot_core::model::gpt2::Weights`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum WeightDtype {

@@ -62,9 +62,9 @@ pub struct ServeArgs {
     /// whatever the interval). 8 codes are 1.6 s of motion at 20 fps.
     #[arg(long, default_value_t = 8, env = "MOTIONGLOT_STREAM_DECODE_INTERVAL")]
     stream_decode_interval: usize,
-    /// Precision of the GPT's dense-layer weights: q8_0 reads a quarter of f32's bytes per step
-    /// and keeps `eval` within 1.4 points of f32 on the shipped model; f32 is the reference.
-    #[arg(long, value_enum, default_value = "q8_0", env = "MOTIONGLOT_DTYPE")]
+    /// Precision of the GPT's dense-layer weights: q8_0 reads a quarter of f32's bytes per step;
+    /// f32 is the reference.
+    #[arg(long, value_enum, default_value = super::SERVING_DTYPE, env = "MOTIONGLOT_DTYPE")]
     dtype: super::WeightDtype,
     /// Threads for the model's matrix work (default: all cores).
     #[arg(long, env = "MOTIONGLOT_THREADS")]
