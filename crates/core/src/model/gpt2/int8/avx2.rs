@@ -1,7 +1,10 @@
-//! The AVX2 microkernel (no VNNI): weight bytes widened to 16 bits and multiplied by the
-//! broadcast activations with `vpmaddwd`, which is exact for these ranges (the byte form,
-//! `vpmaddubsw`, saturates at 16 bits). A panel is done 8 columns at a time, each column's four
-//! depth values spread over two lanes that are added pairwise at the end of each block.
+//! The AVX2 microkernel (no VNNI). As in the AVX-512 BW kernel, the offset weight bytes are
+//! turned back into signed ones, `vpsignb` gives each activation its weight's sign (and zero
+//! where the weight is zero), `vpmaddubsw` multiplies it by the weight's magnitude (at most
+//! 2 x 127 x 127 per pair: nothing saturates) and `vpmaddwd` by ones sums a column's four
+//! products into its 32-bit lane. A register then holds 8 whole columns, so no lanes are added
+//! across at the end of a block, and the tile's dot products, sums and the weight operands fit
+//! in the 16 registers. The sums are the true products, so no offset correction is added.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
@@ -9,9 +12,13 @@ use std::arch::x86_64::*;
 #[cfg(target_arch = "x86_64")]
 use super::{for_each_row_tile, PanelJob, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES};
 
-/// Columns per pass: two registers of four columns x four depth values (as 16-bit pairs).
+/// Columns per pass: two registers of 8 columns x 4 depth bytes, so that each broadcast
+/// activation serves 16 columns.
 #[cfg(target_arch = "x86_64")]
-const CHUNK: usize = 8;
+const CHUNK: usize = 16;
+/// Columns per register.
+#[cfg(target_arch = "x86_64")]
+const LANES: usize = 8;
 
 #[cfg(target_arch = "x86_64")]
 pub(super) fn available() -> bool {
@@ -34,7 +41,8 @@ pub(super) unsafe fn panel(job: &PanelJob<'_>, panel: usize) {
     });
 }
 
-/// Columns `chunk * 8..` of the panel for rows `row..row + ROWS`, into `tile`.
+/// Columns `chunk * 16..` of the panel for rows `row..row + ROWS`, added into `tile` block by
+/// block (the sums stay in memory so that the dot products and weights keep the registers).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,f16c")]
 fn columns<const ROWS: usize>(
@@ -49,42 +57,58 @@ fn columns<const ROWS: usize>(
         job.weights.panel_scales(panel),
     );
     let acts = job.activations;
-    let mut sums = [_mm256_setzero_ps(); ROWS];
+    let to_signed = _mm256_set1_epi8(i8::MIN);
+    let ones = _mm256_set1_epi16(1);
     for block in 0..job.weights.blocks {
         let block_weights = &weights[block * PANEL_BLOCK_BYTES..][..PANEL_BLOCK_BYTES];
-        // Lanes 2c and 2c + 1 of `pairs[r][0]` sum column c's products (c < 4), `[1]` the rest.
-        let mut pairs = [[_mm256_setzero_si256(); 2]; ROWS];
+        let values: [&[i8]; ROWS] = std::array::from_fn(|r| acts.block_values(row + r, block));
+        let mut dots = [[_mm256_setzero_si256(); 2]; ROWS];
         for group in 0..GROUPS_PER_BLOCK {
             let bytes = &block_weights[(group * PANEL + chunk * CHUNK) * GROUP..][..CHUNK * GROUP];
-            // SAFETY: `bytes` holds 32 bytes, two unaligned 16-byte loads.
-            let (low, high) = unsafe {
-                (
-                    _mm256_cvtepu8_epi16(_mm_loadu_si128(bytes.as_ptr().cast())),
-                    _mm256_cvtepu8_epi16(_mm_loadu_si128(bytes.as_ptr().add(16).cast())),
-                )
+            // SAFETY: `bytes` holds 64 bytes, two unaligned 32-byte loads.
+            let signed = unsafe {
+                [
+                    _mm256_xor_si256(_mm256_loadu_si256(bytes.as_ptr().cast()), to_signed),
+                    _mm256_xor_si256(_mm256_loadu_si256(bytes.as_ptr().add(32).cast()), to_signed),
+                ]
             };
-            for (r, pair) in pairs.iter_mut().enumerate() {
-                let a = acts.group_lane(row + r, block, group);
-                let a = _mm256_cvtepi8_epi16(_mm_set1_epi32(a));
-                pair[0] = _mm256_add_epi32(pair[0], _mm256_madd_epi16(low, a));
-                pair[1] = _mm256_add_epi32(pair[1], _mm256_madd_epi16(high, a));
+            let magnitudes = [_mm256_abs_epi8(signed[0]), _mm256_abs_epi8(signed[1])];
+            for (dot, values) in dots.iter_mut().zip(&values) {
+                let four = &values[group * GROUP..][..GROUP];
+                let a = _mm256_set1_epi32(i32::from_le_bytes([
+                    four[0] as u8,
+                    four[1] as u8,
+                    four[2] as u8,
+                    four[3] as u8,
+                ]));
+                for half in 0..2 {
+                    // w * a = |w| * (a with w's sign): |w| <= 127 is a valid unsigned operand.
+                    let pairs =
+                        _mm256_maddubs_epi16(magnitudes[half], _mm256_sign_epi8(a, signed[half]));
+                    dot[half] = _mm256_add_epi32(dot[half], _mm256_madd_epi16(pairs, ones));
+                }
             }
         }
         let block_scales = &scales[block * PANEL + chunk * CHUNK..][..CHUNK];
-        // SAFETY: `block_scales` holds 8 f16 values, one unaligned 16-byte load.
-        let column_scales =
-            unsafe { _mm256_cvtph_ps(_mm_loadu_si128(block_scales.as_ptr().cast())) };
-        for r in 0..ROWS {
-            // hadd gives columns 0 1 4 5 | 2 3 6 7; the permute puts them in order.
-            let dots = _mm256_hadd_epi32(pairs[r][0], pairs[r][1]);
-            let dots = _mm256_permute4x64_epi64::<0b11_01_10_00>(dots);
-            let dots = _mm256_add_epi32(dots, _mm256_set1_epi32(acts.offset(row + r, block)));
-            let scale = _mm256_mul_ps(column_scales, _mm256_set1_ps(acts.scale(row + r, block)));
-            sums[r] = _mm256_fmadd_ps(_mm256_cvtepi32_ps(dots), scale, sums[r]);
+        // SAFETY: `block_scales` holds 16 f16 values, two unaligned 16-byte loads.
+        let column_scales = unsafe {
+            [
+                _mm256_cvtph_ps(_mm_loadu_si128(block_scales.as_ptr().cast())),
+                _mm256_cvtph_ps(_mm_loadu_si128(block_scales.as_ptr().add(LANES).cast())),
+            ]
+        };
+        for (r, (sums, dot)) in tile.iter_mut().zip(&dots).enumerate() {
+            let row_scale = _mm256_set1_ps(acts.scale(row + r, block));
+            for half in 0..2 {
+                let scale = _mm256_mul_ps(column_scales[half], row_scale);
+                let at = chunk * CHUNK + half * LANES;
+                // SAFETY: 8 f32 from column `at` stay inside the 32 of the row.
+                unsafe {
+                    let sum = _mm256_loadu_ps(sums.as_ptr().add(at));
+                    let sum = _mm256_fmadd_ps(_mm256_cvtepi32_ps(dot[half]), scale, sum);
+                    _mm256_storeu_ps(sums.as_mut_ptr().add(at), sum);
+                }
+            }
         }
-    }
-    for r in 0..ROWS {
-        // SAFETY: 8 f32 from column chunk * 8 stay inside the 32 of the row.
-        unsafe { _mm256_storeu_ps(tile[r].as_mut_ptr().add(chunk * CHUNK), sums[r]) };
     }
 }
