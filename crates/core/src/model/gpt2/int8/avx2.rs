@@ -3,8 +3,10 @@
 //! where the weight is zero), `vpmaddubsw` multiplies it by the weight's magnitude (at most
 //! 2 x 127 x 127 per pair: nothing saturates) and `vpmaddwd` by ones sums a column's four
 //! products into its 32-bit lane. A register then holds 8 whole columns, so no lanes are added
-//! across at the end of a block, and the tile's dot products, sums and the weight operands fit
-//! in the 16 registers. The sums are the true products, so no offset correction is added.
+//! across at the end of a block. A pass covers 16 columns (each broadcast activation serves two
+//! registers) and keeps its running sums in the tile, so that the dot products of the tile's
+//! rows and the weight operands fit in the 16 registers (a kernel that kept the sums in
+//! registers spilled). The dot products are the true products: no offset correction.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
