@@ -444,10 +444,13 @@ async fn streaming_sends_tokens_and_frames_then_the_summary() {
         )
         .await;
     assert_eq!(plain["samples"][0]["tokens"], sample["tokens"]);
+    // The summary reuses the streamed frames: they must equal a one-shot decode.
+    assert_close(&plain["samples"][0]["velocities"], &sample["velocities"]);
+    assert_close(&plain["samples"][0]["path"], &sample["path"]);
 
     let response = client()
         .post(server.url("/v1/human/motion"))
-        .json(&json!({"text": "a person squats", "stream": true, "options": {"max_tokens": 30}}))
+        .json(&json!({"text": "a person squats", "stream": true, "options": {"seed": 6, "max_tokens": 30}}))
         .send()
         .await
         .unwrap();
@@ -462,6 +465,30 @@ async fn streaming_sends_tokens_and_frames_then_the_summary() {
         frames,
         done["samples"][0]["joints"].as_array().unwrap().len()
     );
+    let (_, plain) = server
+        .post(
+            "/v1/human/motion",
+            json!({"text": "a person squats", "options": {"seed": 6, "max_tokens": 30}}),
+        )
+        .await;
+    assert_close(
+        &plain["samples"][0]["joints"],
+        &done["samples"][0]["joints"],
+    );
+}
+
+/// Nested arrays of numbers of the same shape, equal within 1e-4.
+fn assert_close(a: &Value, b: &Value) {
+    match (a, b) {
+        (Value::Array(a), Value::Array(b)) => {
+            assert_eq!(a.len(), b.len());
+            a.iter().zip(b).for_each(|(a, b)| assert_close(a, b));
+        }
+        _ => {
+            let (x, y) = (a.as_f64().unwrap(), b.as_f64().unwrap());
+            assert!((x - y).abs() < 1e-4, "{x} vs {y}");
+        }
+    }
 }
 
 #[tokio::test]

@@ -51,6 +51,9 @@ pub struct LoadArgs {
     /// serving default).
     #[arg(long, value_enum, default_value = super::SERVING_DTYPE)]
     dtype: super::WeightDtype,
+    /// The in-process server's `serve --stream-start-priority`.
+    #[arg(long, default_value_t = 1.0)]
+    stream_start_priority: f32,
     /// Give up on a level after this many seconds.
     #[arg(long, default_value_t = 600)]
     level_timeout_s: u64,
@@ -77,18 +80,22 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
         Some(url) => (url.trim_end_matches('/').to_string(), url.clone()),
         None => start_server(&args).await?,
     };
-    let grpc = match args.protocol {
-        Protocol::GrpcStream => Some(
-            motionglot_server::grpc::pb::motion_glot_service_client::MotionGlotServiceClient::connect(base.clone())
-                .await
-                .with_context(|| format!("connecting to {base}"))?,
-        ),
-        _ => None,
-    };
     let client = reqwest::Client::new();
     for &concurrency in &levels {
         if concurrency == 0 {
             bail!("--concurrency levels must be positive");
+        }
+        // One connection per stream client, as robots have: HTTP/2 would otherwise carry every
+        // stream on one connection, served by one task.
+        let mut channels = Vec::new();
+        if args.protocol == Protocol::GrpcStream {
+            for _ in 0..concurrency {
+                channels.push(
+                    motionglot_server::grpc::pb::motion_glot_service_client::MotionGlotServiceClient::connect(base.clone())
+                        .await
+                        .with_context(|| format!("connecting to {base}"))?,
+                );
+            }
         }
         let total = args.requests.unwrap_or((4 * concurrency).max(8));
         let started = Instant::now();
@@ -102,7 +109,7 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
                 next.clone(),
                 args.text.clone(),
             );
-            let (max_tokens, protocol, mut grpc) = (args.max_tokens, args.protocol, grpc.clone());
+            let (max_tokens, protocol, mut grpc) = (args.max_tokens, args.protocol, channels.pop());
             workers.push(tokio::spawn(async move {
                 let mut results = Vec::new();
                 loop {
@@ -181,6 +188,7 @@ async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
         bundle,
         EngineConfig {
             max_queue: 1024,
+            stream_start_priority: args.stream_start_priority.max(0.0),
             ..EngineConfig::default()
         },
     );

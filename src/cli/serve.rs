@@ -62,6 +62,11 @@ pub struct ServeArgs {
     /// whatever the interval). 8 codes are 1.6 s of motion at 20 fps.
     #[arg(long, default_value_t = 8, env = "MOTIONGLOT_STREAM_DECODE_INTERVAL")]
     stream_decode_interval: usize,
+    /// Streams that have not sent their first chunk step ahead of the rest of the batch, for
+    /// up to this multiple of a whole-batch step between two whole-batch steps (1 gives them
+    /// at most half of the model's time; 0 turns the priority off).
+    #[arg(long, default_value_t = 1.0, env = "MOTIONGLOT_STREAM_START_PRIORITY")]
+    stream_start_priority: f32,
     /// Precision of the GPT's dense-layer weights: q8_0 reads a quarter of f32's bytes per step;
     /// f32 is the reference.
     #[arg(long, value_enum, default_value = super::SERVING_DTYPE, env = "MOTIONGLOT_DTYPE")]
@@ -151,6 +156,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         max_queue_wait: Duration::from_millis(args.max_queue_wait_ms),
         max_request_time: Duration::from_millis(args.request_timeout_ms),
         stream_decode_interval: args.stream_decode_interval.max(1),
+        stream_start_priority: args.stream_start_priority.max(0.0),
     };
     let grpc_addr = match args.grpc_addr.as_str() {
         "off" => None,

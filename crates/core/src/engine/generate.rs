@@ -52,7 +52,7 @@ pub fn generate<T: TaskOutput>(
         goal_cell: checked.goal_cell,
     };
     let finished: Vec<&Sequence> = sequences.iter().collect();
-    let samples = decode_finished(bundle, &finished)
+    let samples = decode_finished(bundle, &finished, &[])
         .into_iter()
         .map(|d| T::build(bundle, d?, &options))
         .collect::<Result<Vec<T>, GenerateError>>()?;

@@ -221,10 +221,14 @@ fn parse(bundle: &ModelBundle, sequence: &Sequence) -> Result<Parsed, GenerateEr
 }
 
 /// Parses finished sequences and decodes their motions. Motions of one embodiment and length
-/// are decoded in one VQ-VAE batch, whichever requests they belong to.
+/// are decoded in one VQ-VAE batch, whichever requests they belong to. A motion whose features
+/// were already decoded (`streamed[i]`, from its stream: `[frames, width]` raw features) is
+/// not decoded again when they cover all its codes; `streamed` may be shorter than
+/// `sequences` (missing entries count as None).
 pub fn decode_finished(
     bundle: &ModelBundle,
     sequences: &[&Sequence],
+    streamed: &[Option<Tensor>],
 ) -> Vec<Result<Decoded, GenerateError>> {
     let parsed: Vec<Result<Parsed, GenerateError>> =
         sequences.iter().map(|s| parse(bundle, s)).collect();
@@ -234,6 +238,7 @@ pub fn decode_finished(
         (OutputKind::RobotMotion, &bundle.robot),
         (OutputKind::HumanMotion, &bundle.human),
     ] {
+        let frames_per_token = tokenizer.vqvae.frames_per_token();
         let members: Vec<(usize, &[u32])> = parsed
             .iter()
             .enumerate()
@@ -241,6 +246,16 @@ pub fn decode_finished(
             .filter_map(|(i, p)| match p {
                 Ok(Parsed::Motion { codes, .. }) => Some((i, codes.as_slice())),
                 _ => None,
+            })
+            .filter(|&(i, codes)| {
+                let released = streamed.get(i).and_then(Option::as_ref).filter(|t| {
+                    t.dim(0)
+                        .is_ok_and(|frames| frames == codes.len() * frames_per_token)
+                });
+                if let Some(released) = released {
+                    features[i] = Some(Ok(released.clone()));
+                }
+                released.is_none()
             })
             .collect();
         let (empty, members): (Vec<_>, Vec<_>) =

@@ -43,9 +43,9 @@ enum Embodiment {
         pose: Pose2,
         limits: Option<VelocityLimits>,
     },
-    /// recover_from_ric is a running sum over frames, so the features so far are kept and the
-    /// joints of new frames recovered from the whole prefix.
-    Human { features: Vec<f32> },
+    /// recover_from_ric is a running sum over frames, so the joints of new frames are
+    /// recovered from the whole prefix of the stream's features.
+    Human,
 }
 
 /// The windowed decodes one stream needs before it can emit this step's frames.
@@ -57,13 +57,16 @@ pub struct DueDecode {
 
 /// Each windowed decode recomputes the decoder's whole receptive field (about 45 tokens for
 /// T2M-GPT shapes) to release a few frames, so codes are decoded `interval` at a time once the
-/// first frames are out.
+/// first chunk, a token's worth of frames, is out.
 pub struct SampleStream {
     decoder: Option<StreamingDecoder>,
     pending: Vec<u32>,
     interval: usize,
     embodiment: Embodiment,
+    frames_per_token: usize,
     frames_sent: usize,
+    /// The raw (denormalised) features of every frame sent, `[frames_sent, width]` row-major.
+    features: Vec<f32>,
     fps: f32,
     /// The motion has ended: the decoder goes once its last windows are accepted.
     ended: bool,
@@ -86,12 +89,7 @@ impl SampleStream {
                     limits,
                 },
             ),
-            OutputKind::HumanMotion => (
-                &bundle.human,
-                Embodiment::Human {
-                    features: Vec::new(),
-                },
-            ),
+            OutputKind::HumanMotion => (&bundle.human, Embodiment::Human),
             OutputKind::Text => return None,
         };
         Some(Self {
@@ -99,7 +97,9 @@ impl SampleStream {
             pending: Vec::new(),
             interval: interval.max(1),
             embodiment,
+            frames_per_token: tokenizer.vqvae.frames_per_token(),
             frames_sent: 0,
+            features: Vec::new(),
             fps: bundle.config.motion.fps,
             ended: false,
         })
@@ -116,10 +116,11 @@ impl SampleStream {
         let Some(decoder) = self.decoder.as_mut().filter(|_| !self.ended) else {
             return Ok(None);
         };
-        // Until the first frames go out, codes are handed over as they come, so that the first
-        // chunk leaves on the step its frames become final rather than up to `interval - 1`
-        // steps later (no decode runs before then: the window is empty).
-        let first_chunk = decoder.frames_emitted() == 0;
+        // Until the first token's worth of frames is out (a robot client's first chunk), codes
+        // are handed over as they come, so that it leaves on the step its frames become final
+        // rather than up to `interval - 1` steps later (no decode runs before the first frame
+        // is final: the window is empty).
+        let first_chunk = decoder.frames_emitted() < self.frames_per_token;
         self.pending.extend(code);
         let mut windows = Vec::new();
         if self.pending.len() >= self.interval || ended || (first_chunk && !self.pending.is_empty())
@@ -171,10 +172,28 @@ impl SampleStream {
         Ok(chunk)
     }
 
+    /// The raw features `[frames, width]` of every frame sent, once the motion has ended and
+    /// its last windows have gone out: what a one-shot decode of its codes gives (the windows
+    /// are exact), so that the final answer need not decode the motion again. None before.
+    pub fn released_features(&self, bundle: &ModelBundle) -> Option<Tensor> {
+        let vqvae = &self.tokenizer(bundle).vqvae;
+        let width = vqvae.config().input_dim;
+        let complete =
+            self.ended && self.decoder.is_none() && self.features.len() == self.frames_sent * width;
+        complete
+            .then(|| Tensor::from_slice(&self.features, (self.frames_sent, width), vqvae.device()))
+            .and_then(Result::ok)
+    }
+
+    /// Less than a token's worth of frames has gone out and the motion goes on.
+    pub fn awaits_first_chunk(&self) -> bool {
+        self.frames_sent < self.frames_per_token && !self.ended
+    }
+
     fn kind(&self) -> OutputKind {
         match self.embodiment {
             Embodiment::Robot { .. } => OutputKind::RobotMotion,
-            Embodiment::Human { .. } => OutputKind::HumanMotion,
+            Embodiment::Human => OutputKind::HumanMotion,
         }
     }
 
@@ -193,6 +212,7 @@ impl SampleStream {
         let raw = self.tokenizer(bundle).normalizer.denormalize(&normalised)?;
         let flat = raw.flatten_all()?.to_vec1::<f32>()?;
         let start_frame = self.frames_sent;
+        self.features.extend_from_slice(&flat);
         let chunk = match &mut self.embodiment {
             Embodiment::Robot { pose, limits } => {
                 let (velocities, clamped): (Vec<BodyVelocity>, Vec<bool>) =
@@ -211,9 +231,8 @@ impl SampleStream {
                     clamped,
                 }
             }
-            Embodiment::Human { features } => {
-                features.extend_from_slice(&flat);
-                let joints = human::recover_from_ric(features)?;
+            Embodiment::Human => {
+                let joints = human::recover_from_ric(&self.features)?;
                 MotionChunk::Human {
                     start_frame,
                     joints: joints[start_frame..].to_vec(),
@@ -423,27 +442,36 @@ mod tests {
     }
 
     #[test]
-    fn the_first_chunk_leaves_on_the_step_its_frames_become_final() {
+    fn the_first_tokens_frames_leave_on_the_step_they_become_final() {
         let (_dir, bundle) = bundle();
         let reach = bundle.robot.vqvae.reach();
-        let needed = (1..64).find(|&n| reach.frames_final_after(n) > 0).unwrap();
+        let fpt = bundle.robot.vqvae.frames_per_token();
+        let first_frame = (1..64).find(|&n| reach.frames_final_after(n) > 0).unwrap();
+        let needed = (1..64)
+            .find(|&n| reach.frames_final_after(n) >= fpt)
+            .unwrap();
         let interval = 4;
         assert!(
-            needed % interval != 0,
-            "pick an interval that does not divide {needed}, or the test shows nothing"
+            needed > first_frame && (needed - first_frame) % interval != 0,
+            "pick an interval that shows the difference (first frame after {first_frame} codes, \
+             a token's worth after {needed})"
         );
         let mut stream =
             SampleStream::new(&bundle, OutputKind::RobotMotion, interval, None).unwrap();
-        let mut first = None;
+        let (mut sent, mut whole_token_at) = (0, None);
         for step in 1..=40 {
+            assert_eq!(stream.awaits_first_chunk(), sent < fpt);
             if let Some(due) = stream.advance(Some((step % 7) as u32), false).unwrap() {
                 let decoded = decode_due(&bundle, &[&due]).unwrap().remove(0);
-                if stream.release(&bundle, due, decoded).unwrap().is_some() && first.is_none() {
-                    first = Some(step);
+                if let Some(chunk) = stream.release(&bundle, due, decoded).unwrap() {
+                    sent += chunk.frames();
+                    if sent >= fpt && whole_token_at.is_none() {
+                        whole_token_at = Some(step);
+                    }
                 }
             }
         }
-        assert_eq!(first, Some(needed));
+        assert_eq!(whole_token_at, Some(needed));
     }
 
     #[test]

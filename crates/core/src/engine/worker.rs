@@ -82,11 +82,57 @@ impl Running {
         self.sequences.iter().all(Sequence::is_finished)
     }
 
+    /// Per sample, the features its stream has already released for the whole motion.
+    fn released_features(&self, bundle: &ModelBundle) -> Vec<Option<Tensor>> {
+        self.streams
+            .iter()
+            .map(|stream| stream.as_ref()?.released_features(bundle))
+            .collect()
+    }
+
+    /// Streamed, and a stream of it has not sent its first chunk.
+    fn awaits_first_chunk(&self) -> bool {
+        !self.failed
+            && self
+                .streams
+                .iter()
+                .flatten()
+                .any(SampleStream::awaits_first_chunk)
+    }
+
     fn fail(&mut self, error: EngineError) {
         tracing::error!(parent: &self.queued.span, "{error}");
         self.queued.sink.failed(error);
         record_outcome(self.queued.task, "error");
         self.failed = true;
+    }
+}
+
+/// The model time given to streams before their first chunk (stepped without the rest of the
+/// batch) since the whole batch last stepped, and how long that step took.
+#[derive(Debug, Default)]
+struct StartLane {
+    since_whole_step: Duration,
+    whole_step: Duration,
+}
+
+impl StartLane {
+    /// Whether the streams still starting may step alone now: some are starting, some are
+    /// not (else the whole batch is theirs), and their share of time is not spent.
+    fn is_due(&self, priority: f32, starting: usize, live: usize) -> bool {
+        priority > 0.0
+            && starting > 0
+            && starting < live
+            && self.since_whole_step < self.whole_step.mul_f32(priority)
+    }
+
+    fn record(&mut self, starters_only: bool, took: Duration) {
+        if starters_only {
+            self.since_whole_step += took;
+        } else {
+            self.since_whole_step = Duration::ZERO;
+            self.whole_step = took;
+        }
     }
 }
 
@@ -130,6 +176,7 @@ impl Worker {
         let mut stepper = Stepper::new(&bundle.gpt, &bundle.template);
         let mut waiting: VecDeque<Queued> = VecDeque::new();
         let mut running: Vec<Running> = Vec::new();
+        let mut lane = StartLane::default();
         loop {
             if running.is_empty() && waiting.is_empty() {
                 match self.receiver.recv_timeout(Duration::from_millis(200)) {
@@ -142,7 +189,7 @@ impl Worker {
                 waiting.push_back(q);
             }
             let iteration = catch_unwind(AssertUnwindSafe(|| {
-                self.iterate(&mut stepper, &mut waiting, &mut running)
+                self.iterate(&mut stepper, &mut waiting, &mut running, &mut lane)
             }));
             if iteration.is_err() {
                 tracing::error!("the model thread cannot go on; failing every request");
@@ -158,6 +205,7 @@ impl Worker {
         stepper: &mut Stepper<'_>,
         waiting: &mut VecDeque<Queued>,
         running: &mut Vec<Running>,
+        lane: &mut StartLane,
     ) {
         self.admit(waiting, running);
         fault::trip(Phase::Loop, running.iter().map(Running::seed));
@@ -165,7 +213,16 @@ impl Worker {
         if running.is_empty() {
             return;
         }
-        self.step(stepper, running);
+        let starting = running.iter().filter(|r| r.awaits_first_chunk()).count();
+        let live = running.iter().filter(|r| !r.failed).count();
+        let starters_only = lane.is_due(self.config.stream_start_priority, starting, live);
+        let batch: Vec<&mut Running> = running
+            .iter_mut()
+            .filter(|r| !r.failed && (!starters_only || r.awaits_first_chunk()))
+            .collect();
+        let started = Instant::now();
+        self.step(stepper, batch);
+        lane.record(starters_only, started.elapsed());
         self.retire(running);
         self.publish_gauges(waiting, running);
     }
@@ -306,21 +363,17 @@ impl Worker {
     /// One decode step for the whole batch. A failure (error or panic) rolls every sequence
     /// back to where it was and retries request by request, so that only the request that
     /// causes it fails and the others get exactly what they would get alone.
-    fn step(&self, stepper: &mut Stepper<'_>, running: &mut [Running]) {
+    /// `running` holds no failed request.
+    fn step(&self, stepper: &mut Stepper<'_>, mut running: Vec<&mut Running>) {
         let started = Instant::now();
         let checkpoints: Vec<Vec<Checkpoint>> = running
             .iter()
             .map(|r| r.sequences.iter().map(Sequence::checkpoint).collect())
             .collect();
         let result = {
-            let seeds: Vec<u64> = running
-                .iter()
-                .filter(|r| !r.failed)
-                .map(Running::seed)
-                .collect();
+            let seeds: Vec<u64> = running.iter().map(|r| r.seed()).collect();
             let mut batch: Vec<&mut Sequence> = running
                 .iter_mut()
-                .filter(|r| !r.failed)
                 .flat_map(|r| r.sequences.iter_mut())
                 .collect();
             catch_unwind(AssertUnwindSafe(|| {
@@ -331,8 +384,7 @@ impl Worker {
         metrics::histogram!("motionglot_batch_step_duration_seconds")
             .record(started.elapsed().as_secs_f64());
         if let Ok(Ok(advanced)) = result {
-            let live: Vec<&mut Running> = running.iter_mut().filter(|r| !r.failed).collect();
-            self.report_step(live, &advanced);
+            self.report_step(running, &advanced);
             return;
         }
         for (r, checkpoints) in running.iter_mut().zip(checkpoints) {
@@ -340,7 +392,7 @@ impl Worker {
                 sequence.restore(checkpoint);
             }
         }
-        for r in running.iter_mut().filter(|r| !r.failed) {
+        for r in running {
             let seed = r.seed();
             let mut batch: Vec<&mut Sequence> = r.sequences.iter_mut().collect();
             match catch_unwind(AssertUnwindSafe(|| {
@@ -526,9 +578,13 @@ impl Worker {
     /// (request by request if the shared decode fails), then answers each request.
     fn deliver(&self, finished: Vec<Running>) {
         let sequences: Vec<&Sequence> = finished.iter().flat_map(|r| &r.sequences).collect();
+        let streamed: Vec<Option<Tensor>> = finished
+            .iter()
+            .flat_map(|r| r.released_features(&self.bundle))
+            .collect();
         let shared = catch_unwind(AssertUnwindSafe(|| {
             fault::trip(Phase::Finish, finished.iter().map(Running::seed));
-            decode_finished(&self.bundle, &sequences)
+            decode_finished(&self.bundle, &sequences, &streamed)
         }));
         let mut shared = shared.ok().map(Vec::into_iter);
         let now = Instant::now();
@@ -537,9 +593,10 @@ impl Worker {
                 Some(all) => Ok(all.by_ref().take(r.sequences.len()).collect()),
                 None => {
                     let own: Vec<&Sequence> = r.sequences.iter().collect();
+                    let streamed = r.released_features(&self.bundle);
                     catch_unwind(AssertUnwindSafe(|| {
                         fault::trip(Phase::Finish, [r.seed()]);
-                        decode_finished(&self.bundle, &own)
+                        decode_finished(&self.bundle, &own, &streamed)
                     }))
                 }
             };
@@ -589,5 +646,32 @@ fn stats(r: &Running, now: Instant) -> RequestStats {
         queue_ms: ms(r.admitted.duration_since(q.submitted)),
         inference_ms: ms(now.duration_since(r.admitted)),
         total_ms: ms(now.duration_since(q.submitted)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn starting_streams_get_their_share_then_the_whole_batch_steps() {
+        let ms = Duration::from_millis;
+        let mut lane = StartLane::default();
+        // Nothing measured yet: the whole batch steps first.
+        assert!(!lane.is_due(1.0, 1, 4));
+        lane.record(false, ms(10));
+        assert!(lane.is_due(1.0, 1, 4));
+        lane.record(true, ms(6));
+        assert!(lane.is_due(1.0, 1, 4));
+        lane.record(true, ms(6));
+        // 12 ms of the 10 ms share are spent.
+        assert!(!lane.is_due(1.0, 1, 4));
+        assert!(lane.is_due(2.0, 1, 4));
+        lane.record(false, ms(10));
+        assert!(lane.is_due(1.0, 1, 4));
+        // Off, nobody starting, or everybody starting (the whole batch is theirs).
+        assert!(!lane.is_due(0.0, 1, 4));
+        assert!(!lane.is_due(1.0, 0, 4));
+        assert!(!lane.is_due(1.0, 4, 4));
     }
 }
