@@ -52,7 +52,7 @@ pub struct LoadArgs {
     #[arg(long, value_enum, default_value = super::SERVING_DTYPE)]
     dtype: super::WeightDtype,
     /// The in-process server's `serve --stream-start-priority`.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 3.0)]
     stream_start_priority: f32,
     /// Give up on a level after this many seconds.
     #[arg(long, default_value_t = 600)]

@@ -63,9 +63,9 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = 8, env = "MOTIONGLOT_STREAM_DECODE_INTERVAL")]
     stream_decode_interval: usize,
     /// Streams that have not sent their first chunk step ahead of the rest of the batch, for
-    /// up to this multiple of a whole-batch step between two whole-batch steps (1 gives them
-    /// at most half of the model's time; 0 turns the priority off).
-    #[arg(long, default_value_t = 1.0, env = "MOTIONGLOT_STREAM_START_PRIORITY")]
+    /// up to this multiple of a whole-batch step between two whole-batch steps (3 gives them
+    /// at most three quarters of the model's time; 0 turns the priority off).
+    #[arg(long, default_value_t = 3.0, env = "MOTIONGLOT_STREAM_START_PRIORITY")]
     stream_start_priority: f32,
     /// Precision of the GPT's dense-layer weights: q8_0 reads a quarter of f32's bytes per step;
     /// f32 is the reference.

@@ -77,6 +77,11 @@ pub struct VqArgs {
     /// (human only; 0 is T2M-GPT's objective).
     #[arg(long, default_value_t = 0.0)]
     arm_weight: f64,
+    /// Weight of an extra term on the drift of robot velocities: the running sum of their
+    /// error over the window, where a small bias becomes a path that ends elsewhere (robot
+    /// only; 0 is T2M-GPT's objective).
+    #[arg(long, default_value_t = 0.0)]
+    path_weight: f64,
     #[arg(long, default_value_t = 250)]
     val_every: usize,
     #[arg(long, default_value_t = 250)]
@@ -142,6 +147,10 @@ pub struct GptArgs {
     /// of the cell centre).
     #[arg(long, value_enum, default_value_t = GoalInit::Random)]
     goal_init: GoalInit,
+    /// RMS of the grid goal rows (0.02 is the other rows' initial scale; trained rows grow to
+    /// about 0.09 on the shipped shape, fixed ones do not).
+    #[arg(long, default_value_t = 0.02)]
+    goal_rms: f64,
     #[arg(long)]
     quiet: bool,
 }
@@ -217,6 +226,7 @@ fn train_vq(args: VqArgs) -> anyhow::Result<()> {
         batch: args.batch,
         window: args.window,
         arm_weight: args.arm_weight,
+        path_weight: args.path_weight,
         lr: args.lr,
         warmup: args.warmup,
         seed: args.seed,
@@ -338,6 +348,7 @@ fn train_gpt(args: GptArgs) -> anyhow::Result<()> {
         log_every: args.log_every,
         val_per_task: args.val_per_task,
         goal_init: args.goal_init,
+        goal_rms: args.goal_rms,
         quiet: args.quiet,
     };
     let report = gpt::train_gpt(&setup, &train, &val, &opts, &args.out, args.resume)?;

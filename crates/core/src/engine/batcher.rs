@@ -39,9 +39,9 @@ pub struct EngineConfig {
     pub stream_decode_interval: usize,
     /// Streams that have not sent their first chunk step on their own, ahead of the rest of
     /// the batch, for up to this multiple of the whole batch's last step time between two
-    /// whole-batch steps (1.0: they may take half of the model's time; 0 turns it off). A
-    /// first chunk needs every code its frames depend on (the decoder's reach, ~10-22 codes),
-    /// so in a large batch it would otherwise wait that many large steps.
+    /// whole-batch steps (3.0: they may take three quarters of the model's time; 0 turns it
+    /// off). A first chunk needs every code its frames depend on (the decoder's reach, ~10-22
+    /// codes), so in a large batch it would otherwise wait that many large steps.
     pub stream_start_priority: f32,
 }
 
@@ -54,7 +54,7 @@ impl Default for EngineConfig {
             max_queue_wait: Duration::from_secs(30),
             max_request_time: Duration::from_secs(120),
             stream_decode_interval: 8,
-            stream_start_priority: 1.0,
+            stream_start_priority: 3.0,
         }
     }
 }

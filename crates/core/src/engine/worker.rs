@@ -123,7 +123,8 @@ impl StartLane {
         priority > 0.0
             && starting > 0
             && starting < live
-            && self.since_whole_step < self.whole_step.mul_f32(priority)
+            // In f64 seconds: an infinite priority (no cap) must not overflow a Duration.
+            && self.since_whole_step.as_secs_f64() < self.whole_step.as_secs_f64() * f64::from(priority)
     }
 
     fn record(&mut self, starters_only: bool, took: Duration) {
@@ -667,6 +668,7 @@ mod tests {
         // 12 ms of the 10 ms share are spent.
         assert!(!lane.is_due(1.0, 1, 4));
         assert!(lane.is_due(2.0, 1, 4));
+        assert!(lane.is_due(f32::INFINITY, 1, 4));
         lane.record(false, ms(10));
         assert!(lane.is_due(1.0, 1, 4));
         // Off, nobody starting, or everybody starting (the whole batch is theirs).

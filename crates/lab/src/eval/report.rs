@@ -129,6 +129,11 @@ pub struct GoalReport {
     pub real_diversity: Option<f64>,
     /// Mean pairwise distance among the samples of one cell.
     pub mmod: Option<f64>,
+    /// % of the chosen cells' real paths that still end in their cell after a round trip
+    /// through the robot VQ-VAE (encode, decode).
+    pub round_trip_success: Option<f64>,
+    /// Mean distance (m) between those paths' ends and the real ends.
+    pub round_trip_end_error_m: Option<f64>,
 }
 
 /// The human VQ-VAE's reconstruction of the split's motions (see `tasks::human_vq`).
@@ -380,6 +385,22 @@ impl EvalReport {
                 None,
                 Some(62.0),
                 1,
+            ),
+            row(
+                "Goal reaching",
+                "Success of real paths through the VQ-VAE % ↑",
+                g.round_trip_success,
+                None,
+                None,
+                1,
+            ),
+            row(
+                "Goal reaching",
+                "End error of real paths through the VQ-VAE (m) ↓",
+                g.round_trip_end_error_m,
+                None,
+                None,
+                2,
             ),
             row(
                 "Goal reaching",

@@ -61,6 +61,11 @@ pub struct GptTrainOptions {
     /// How a fresh run initialises the goal-cell token embeddings.
     #[serde(default)]
     pub goal_init: GoalInit,
+    /// RMS of the grid goal rows ([`GoalInit::Grid`], [`GoalInit::FixedGrid`]). At 0.02, the
+    /// other rows' initial scale, fixed rows end up a quarter of the trained rows' RMS
+    /// (about 0.09 on the shipped shape).
+    #[serde(default = "default_goal_rms")]
+    pub goal_rms: f64,
     #[serde(skip)]
     pub quiet: bool,
 }
@@ -97,6 +102,7 @@ impl Default for GptTrainOptions {
             log_every: 25,
             val_per_task: 48,
             goal_init: GoalInit::Random,
+            goal_rms: default_goal_rms(),
             quiet: false,
         }
     }
@@ -275,7 +281,11 @@ fn check_sequences(seqs: &[Sequence], config: &BundleConfig, what: &str) -> anyh
 
 /// The [`GoalInit::Grid`] rows `[cells, n_embd]`: per wavelength `λ`, `sin` and `cos` of
 /// `2πx/λ` and of `2πy/λ` at the cell centre, scaled to the random rows' spread (0.02).
-fn goal_grid_rows(grid: &GoalGrid, n_embd: usize) -> anyhow::Result<Vec<f32>> {
+fn default_goal_rms() -> f64 {
+    0.02
+}
+
+fn goal_grid_rows(grid: &GoalGrid, n_embd: usize, rms: f64) -> anyhow::Result<Vec<f32>> {
     let bands = (n_embd / 4).max(1);
     let longest = 2.0 * f64::from(grid.size_m());
     let shortest = 2.0 * f64::from(grid.cell_m());
@@ -288,7 +298,7 @@ fn goal_grid_rows(grid: &GoalGrid, n_embd: usize) -> anyhow::Result<Vec<f32>> {
         longest * (shortest / longest).powf(t)
     };
     // sin/cos entries have RMS 1/sqrt(2).
-    let scale = 0.02 * std::f64::consts::SQRT_2;
+    let scale = rms * std::f64::consts::SQRT_2;
     let mut rows = Vec::with_capacity(grid.cell_count() as usize * n_embd);
     for cell in 0..grid.cell_count() {
         let (x, y) = grid.cell_center(cell)?;
@@ -314,16 +324,21 @@ fn init_goal_rows(
     layout: &Layout,
     params: &mut [f32],
     config: &BundleConfig,
+    rms: f64,
 ) -> anyhow::Result<()> {
-    let (start, rows) = fixed_goal_rows(layout, config)?;
+    let (start, rows) = fixed_goal_rows(layout, config, rms)?;
     params[start..start + rows.len()].copy_from_slice(&rows);
     Ok(())
 }
 
 /// Where the goal rows start in the flat parameters, and their [`goal_grid_rows`] values.
-fn fixed_goal_rows(layout: &Layout, config: &BundleConfig) -> anyhow::Result<(usize, Vec<f32>)> {
+fn fixed_goal_rows(
+    layout: &Layout,
+    config: &BundleConfig,
+    rms: f64,
+) -> anyhow::Result<(usize, Vec<f32>)> {
     let n_embd = config.gpt.n_embd;
-    let rows = goal_grid_rows(&config.goal_grid, n_embd)?;
+    let rows = goal_grid_rows(&config.goal_grid, n_embd, rms)?;
     let start = layout.wte + config.vocabulary.goal.start as usize * n_embd;
     Ok((start, rows))
 }
@@ -349,7 +364,7 @@ fn initial_params(
         params[range.clone()].copy_from_slice(&init_values(init, range.len(), &mut rng));
     }
     if opts.goal_init != GoalInit::Random {
-        init_goal_rows(layout, &mut params, config)?;
+        init_goal_rows(layout, &mut params, config, opts.goal_rms)?;
     }
     Ok(params)
 }
@@ -501,7 +516,7 @@ fn train_gpt_until(
     };
     let mut optimizer = optimizer.unwrap_or_else(|| AdamW::new(layout.len(), adam_params));
     let fixed_rows = match opts.goal_init {
-        GoalInit::FixedGrid => Some(fixed_goal_rows(&layout, &setup.config)?),
+        GoalInit::FixedGrid => Some(fixed_goal_rows(&layout, &setup.config, opts.goal_rms)?),
         GoalInit::Random | GoalInit::Grid => None,
     };
     let mut engine = FastGpt::new(layout, params, default_threads())?;
@@ -687,7 +702,7 @@ mod tests {
     fn grid_goal_rows_make_neighbouring_cells_alike() {
         let grid = GoalGrid::default();
         let n = 192;
-        let rows = goal_grid_rows(&grid, n).unwrap();
+        let rows = goal_grid_rows(&grid, n, 0.02).unwrap();
         assert_eq!(rows.len(), grid.cell_count() as usize * n);
         let row = |c: u32| &rows[c as usize * n..(c as usize + 1) * n];
         let cosine = |a: &[f32], b: &[f32]| {
@@ -715,8 +730,10 @@ mod tests {
     fn goal_rows_drift(goal_init: GoalInit, steps: usize) -> f32 {
         let (setup, seqs) = setup();
         let dir = tempfile::tempdir().unwrap();
+        // Not the default RMS, so that the option is seen to reach the rows.
         let opts = GptTrainOptions {
             goal_init,
+            goal_rms: 0.1,
             ..options(steps)
         };
         train_gpt(&setup, &seqs, &seqs, &opts, dir.path(), false).unwrap();
@@ -731,7 +748,7 @@ mod tests {
             .find(|(k, _)| k.ends_with("wte.weight"))
             .map(|(_, v)| v.clone())
             .unwrap();
-        let expected = goal_grid_rows(&config.goal_grid, config.gpt.n_embd).unwrap();
+        let expected = goal_grid_rows(&config.goal_grid, config.gpt.n_embd, opts.goal_rms).unwrap();
         let got: Vec<f32> = wte
             .narrow(0, goal.start as usize, goal.count as usize)
             .unwrap()

@@ -3,7 +3,10 @@
 
 use std::collections::BTreeSet;
 
+use candle_core::Tensor;
+use motionglot_core::model::bundle::MotionTokenizer;
 use motionglot_core::model::template::Task;
+use motionglot_core::motion::robot::{integrate, velocities_from_flat, BodyVelocity, Pose2};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -100,6 +103,7 @@ pub(in crate::eval) fn goal_reaching(cx: &Context, data: &EvalData) -> GoalRepor
         groups.push(group);
     }
     let real: Vec<Vec<f64>> = real.iter().map(|f| standardise(f)).collect();
+    let round_trip = round_trip(cx, goals.iter().filter(|(c, _)| chosen.contains(c)));
     GoalReport {
         cells: cells.len(),
         samples_per_cell: per_cell,
@@ -113,7 +117,52 @@ pub(in crate::eval) fn goal_reaching(cx: &Context, data: &EvalData) -> GoalRepor
         diversity: cx.diversity(&all, 3),
         real_diversity: cx.diversity(&real, 4),
         mmod: mmod(&groups),
+        round_trip_success: round_trip.success,
+        round_trip_end_error_m: round_trip.end_error_m,
     }
+}
+
+struct RoundTrip {
+    success: Option<f64>,
+    end_error_m: Option<f64>,
+}
+
+/// Real goal paths after a round trip through the bundle's robot VQ-VAE (encode, decode,
+/// integrate): the % that still end in their cell (a path the VQ-VAE cannot take counts as a
+/// miss) and how far from the real end they end on average. What the tokenizer alone does to a
+/// path: real ends lie anywhere in their cell, so even a small error takes those near an edge
+/// out of it.
+fn round_trip<'a>(
+    cx: &Context,
+    goals: impl Iterator<Item = &'a (u32, &'a crate::data::GoalSample)>,
+) -> RoundTrip {
+    let robot = &cx.bundle.robot;
+    let grid = &cx.bundle.config.goal_grid;
+    let (mut reached, mut total, mut errors) = (0, 0, Vec::new());
+    for (cell, goal) in goals {
+        total += 1;
+        let Some(end) = round_trip_end(robot, &goal.velocities, cx.fps) else {
+            continue;
+        };
+        reached += usize::from(grid.cell_of(end.x, end.y) == Some(*cell));
+        errors.push(f64::from(end.x - goal.end.x).hypot(f64::from(end.y - goal.end.y)));
+    }
+    RoundTrip {
+        success: percent(reached, total),
+        end_error_m: metrics::mean(&errors),
+    }
+}
+
+fn round_trip_end(robot: &MotionTokenizer, velocities: &[BodyVelocity], fps: f32) -> Option<Pose2> {
+    let flat: Vec<f32> = velocities.iter().flat_map(|v| v.to_array()).collect();
+    let features = Tensor::from_vec(flat, (velocities.len(), 3), robot.vqvae.device()).ok()?;
+    let codes = robot.encode(&features).ok()?;
+    let decoded = robot.decode(&codes).ok()?.flatten_all().ok()?;
+    let decoded = velocities_from_flat(&decoded.to_vec1::<f32>().ok()?).ok()?;
+    integrate(&decoded, fps, Pose2::default())
+        .ok()?
+        .last()
+        .copied()
 }
 
 /// `count` cells: half of them (as far as there are) test-only goals, the rest seen ones, each
