@@ -77,11 +77,6 @@ pub struct VqArgs {
     /// (human only; 0 is T2M-GPT's objective).
     #[arg(long, default_value_t = 0.0)]
     arm_weight: f64,
-    /// Weight of an extra term on the drift of robot velocities: the running sum of their
-    /// error over the window, where a small bias becomes a path that ends elsewhere (robot
-    /// only; 0 is T2M-GPT's objective).
-    #[arg(long, default_value_t = 0.0)]
-    path_weight: f64,
     #[arg(long, default_value_t = 250)]
     val_every: usize,
     #[arg(long, default_value_t = 250)]
@@ -226,7 +221,6 @@ fn train_vq(args: VqArgs) -> anyhow::Result<()> {
         batch: args.batch,
         window: args.window,
         arm_weight: args.arm_weight,
-        path_weight: args.path_weight,
         lr: args.lr,
         warmup: args.warmup,
         seed: args.seed,

@@ -12,8 +12,7 @@
 //! codebook initialised from encoder outputs on the first batch, random 64-frame windows.
 //! The velocity term is T2M-GPT's for HumanML3D features (smooth L1 of the root-relative joint
 //! positions, channels 4..67); for robot velocities it is the smooth L1 of the frame-to-frame
-//! differences. `arm_weight` adds a term of our own on the arm joints' positions, `path_weight` one
-//! on the drift of robot velocities.
+//! differences. `arm_weight` adds a term of our own on the arm joints' positions.
 //!
 //! A checkpoint directory holds `vqvae.safetensors` (weights + `normalization.mean/std`),
 //! `ema.safetensors` (EMA counts and sums) and `state.json` ([`VqState`]). The AdamW moments
@@ -84,12 +83,6 @@ pub struct VqTrainOptions {
     /// near their average pose (a raised, waving hand comes back below the shoulder).
     #[serde(default)]
     pub arm_weight: f64,
-    /// Weight of an extra smooth-L1 term on the running sum over the window of the error of
-    /// robot velocities, divided by the window length's square root (0: T2M-GPT's objective). The
-    /// per-frame loss lets small biases through, and a path integrates them: a goal path
-    /// reconstructed from its own codes may end a cell or more away.
-    #[serde(default)]
-    pub path_weight: f64,
     #[serde(skip)]
     pub quiet: bool,
 }
@@ -109,7 +102,6 @@ impl Default for VqTrainOptions {
             log_every: 25,
             max_val_windows: 256,
             arm_weight: 0.0,
-            path_weight: 0.0,
             quiet: false,
         }
     }
@@ -215,7 +207,7 @@ pub fn train_vqvae(
         }
         let xmax = batch.iter().fold(0f32, |m, v| m.max(v.abs()));
         let x = Tensor::from_vec(batch, (opts.batch, opts.window, d), &Device::Cpu)?;
-        let f = model.forward(&x, opts.arm_weight, opts.path_weight)?;
+        let f = model.forward(&x, opts.arm_weight)?;
         let mut grads = f.total.backward()?;
         clip_gradients(&mut grads, &trainable, 1.0)?;
         opt.step(&grads)?;

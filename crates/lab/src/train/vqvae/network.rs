@@ -270,14 +270,8 @@ impl TrainableVqVae {
     }
 
     /// `arm_weight` scales an extra reconstruction term on the arm joints' positions (see
-    /// [`super::VqTrainOptions::arm_weight`]; human features only), `path_weight` one on the
-    /// drift of robot velocities ([`super::VqTrainOptions::path_weight`]; robot only).
-    pub(super) fn forward(
-        &self,
-        x: &Tensor,
-        arm_weight: f64,
-        path_weight: f64,
-    ) -> candle_core::Result<Forward> {
+    /// [`super::VqTrainOptions::arm_weight`]); it applies to human features only.
+    pub(super) fn forward(&self, x: &Tensor, arm_weight: f64) -> candle_core::Result<Forward> {
         let z = self.encode(x)?;
         let (b, t, c) = z.dims3()?;
         let flat = z.reshape((b * t, c))?;
@@ -292,13 +286,6 @@ impl TrainableVqVae {
         if arm_weight > 0.0 && self.cfg.input_dim >= RIC_START + RIC_LEN {
             let arm = |m: &Tensor| m.narrow(2, ARM_RIC.start, ARM_RIC.len());
             total = (total + (smooth_l1(&(arm(&out)? - arm(x)?)?)? * arm_weight)?)?;
-        }
-        if path_weight > 0.0 && self.cfg.input_dim < RIC_START + RIC_LEN {
-            // Scaled so that uncorrelated frame errors weigh as in `recon`; a bias grows with
-            // the window.
-            let t = x.dim(1)?;
-            let drift = ((&out - x)?.cumsum(1)? / (t as f64).sqrt())?;
-            total = (total + (smooth_l1(&drift)? * path_weight)?)?;
         }
         Ok(Forward {
             total,
