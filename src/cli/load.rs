@@ -12,7 +12,7 @@ use futures_util::StreamExt;
 use serde_json::json;
 
 use super::print_json;
-use motionglot_core::engine::batcher::{Engine, EngineConfig};
+use motionglot_core::engine::batcher::{Engine, EngineConfig, DEFAULT_STREAM_START_PRIORITY};
 use motionglot_core::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
 use motionglot_server::server::{serve, ServeOptions};
 
@@ -52,7 +52,7 @@ pub struct LoadArgs {
     #[arg(long, value_enum, default_value = super::SERVING_DTYPE)]
     dtype: super::WeightDtype,
     /// The in-process server's `serve --stream-start-priority`.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = DEFAULT_STREAM_START_PRIORITY)]
     stream_start_priority: f32,
     /// Give up on a level after this many seconds.
     #[arg(long, default_value_t = 600)]

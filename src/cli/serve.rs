@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use clap::Args;
 
-use motionglot_core::engine::batcher::{Engine, EngineConfig};
+use motionglot_core::engine::batcher::{Engine, EngineConfig, DEFAULT_STREAM_START_PRIORITY};
 use motionglot_core::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
 use motionglot_core::motion::robot::VelocityLimits;
 use motionglot_server::auth::ApiKeys;
@@ -65,7 +65,7 @@ pub struct ServeArgs {
     /// Streams that have not sent their first chunk step ahead of the rest of the batch, for
     /// up to this multiple of a whole-batch step between two whole-batch steps (3 gives them
     /// at most three quarters of the model's time; 0 turns the priority off).
-    #[arg(long, default_value_t = 3.0, env = "MOTIONGLOT_STREAM_START_PRIORITY")]
+    #[arg(long, default_value_t = DEFAULT_STREAM_START_PRIORITY, env = "MOTIONGLOT_STREAM_START_PRIORITY")]
     stream_start_priority: f32,
     /// Precision of the GPT's dense-layer weights: q8_0 reads a quarter of f32's bytes per step;
     /// f32 is the reference.

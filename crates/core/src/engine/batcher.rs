@@ -22,6 +22,10 @@ use crate::model::bundle::ModelBundle;
 use crate::model::template::{Gait, Task};
 use crate::motion::robot::VelocityLimits;
 
+/// [`EngineConfig::stream_start_priority`] unless set: starting streams may take three
+/// quarters of the model's time (1 and 10 measured worse and the same: see the README).
+pub const DEFAULT_STREAM_START_PRIORITY: f32 = 3.0;
+
 #[derive(Debug, Clone)]
 pub struct EngineConfig {
     /// Most samples decoded together.
@@ -54,7 +58,7 @@ impl Default for EngineConfig {
             max_queue_wait: Duration::from_secs(30),
             max_request_time: Duration::from_secs(120),
             stream_decode_interval: 8,
-            stream_start_priority: 3.0,
+            stream_start_priority: DEFAULT_STREAM_START_PRIORITY,
         }
     }
 }

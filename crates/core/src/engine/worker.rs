@@ -214,12 +214,15 @@ impl Worker {
         if running.is_empty() {
             return;
         }
-        let starting = running.iter().filter(|r| r.awaits_first_chunk()).count();
+        let starting: Vec<bool> = running.iter().map(Running::awaits_first_chunk).collect();
         let live = running.iter().filter(|r| !r.failed).count();
-        let starters_only = lane.is_due(self.config.stream_start_priority, starting, live);
+        let count = starting.iter().filter(|&&s| s).count();
+        let starters_only = lane.is_due(self.config.stream_start_priority, count, live);
         let batch: Vec<&mut Running> = running
             .iter_mut()
-            .filter(|r| !r.failed && (!starters_only || r.awaits_first_chunk()))
+            .zip(&starting)
+            .filter(|(r, &starting)| !r.failed && (!starters_only || starting))
+            .map(|(r, _)| r)
             .collect();
         let started = Instant::now();
         self.step(stepper, batch);
