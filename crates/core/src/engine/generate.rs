@@ -4,7 +4,8 @@
 use super::batcher::{Report, RequestStats};
 use super::output::{decode_finished, FinishOptions, TaskOutput};
 use super::request::TaskRequest;
-use super::stepper::{run_to_completion, Sequence, Stepper};
+use super::goal_plan;
+use super::stepper::{Sequence, Stepper};
 use crate::model::bundle::ModelBundle;
 use crate::model::gpt2::GptError;
 use crate::model::template::TemplateError;
@@ -46,7 +47,12 @@ pub fn generate<T: TaskOutput>(
     let checked = request.check(bundle)?;
     let (mut sequences, input_codes) = checked.sequences(bundle)?;
     let mut stepper = Stepper::new(&bundle.gpt, &bundle.template);
-    run_to_completion(&mut stepper, &mut sequences)?;
+    while sequences.iter().any(|s| !s.is_finished()) {
+        let mut batch: Vec<&mut Sequence> = sequences.iter_mut().collect();
+        for (i, _) in stepper.step(&mut batch)? {
+            goal_plan::after_token(bundle, batch[i])?;
+        }
+    }
     let options = FinishOptions {
         include_features,
         goal_cell: checked.goal_cell,

@@ -5,6 +5,7 @@
 pub mod batcher;
 pub mod fault;
 pub mod generate;
+pub mod goal_plan;
 pub mod output;
 pub mod request;
 pub mod sampling;

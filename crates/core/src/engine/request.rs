@@ -5,6 +5,7 @@
 use std::marker::PhantomData;
 
 use super::generate::GenerateError;
+use super::goal_plan::GoalPlan;
 use super::output::{CaptionSample, HumanSample, RobotSample};
 use super::sampling::{sample_seed, SamplingParams};
 use super::stepper::{AnswerLength, Sequence};
@@ -93,6 +94,8 @@ pub struct TaskRequest<T> {
     task: Task,
     prompt: Prompt,
     gait: Option<Gait>,
+    /// Goal requests: re-aim every this many codes (0: open loop; None: the bundle's choice).
+    replan_tokens: Option<usize>,
     pub params: GenerationParams,
     output: PhantomData<fn() -> T>,
 }
@@ -103,6 +106,7 @@ impl<T> TaskRequest<T> {
             task,
             prompt,
             gait,
+            replan_tokens: None,
             params,
             output: PhantomData,
         }
@@ -123,9 +127,16 @@ impl TaskRequest<RobotSample> {
         Self::new(Task::Robot, Prompt::Text(text.into()), gait, params)
     }
 
-    /// Goal-conditioned robot motion.
+    /// Goal-conditioned robot motion, in receding horizon as the bundle configures it.
     pub fn goal(goal: Goal, params: GenerationParams) -> Self {
         Self::new(Task::Goal, Prompt::Goal(goal), None, params)
+    }
+
+    /// A goal request that re-aims every `tokens` motion codes (0: the whole path open loop;
+    /// None: the bundle's `goal_replan_tokens`). See [`super::goal_plan`].
+    pub fn replanning_every(mut self, tokens: Option<usize>) -> Self {
+        self.replan_tokens = tokens;
+        self
     }
 }
 
@@ -161,6 +172,8 @@ pub struct CheckedRequest {
     token_budget: usize,
     /// The goal cell of a goal request.
     pub goal_cell: Option<u32>,
+    /// A goal request in receding horizon.
+    plan: Option<GoalPlan>,
     /// The text was cut to fit the prompt budget.
     pub prompt_truncated: bool,
 }
@@ -180,6 +193,7 @@ impl<T> TaskRequest<T> {
         let (params, length) = check_params(bundle, self.task, self.gait.is_some(), &self.params)?;
         let max_prompt = bundle.config.motion.max_prompt_tokens;
         let mut goal_cell = None;
+        let mut plan = None;
         let mut prompt_truncated = false;
         let (prompt, prompt_len) = match self.prompt {
             Prompt::Text(text) => {
@@ -192,6 +206,12 @@ impl<T> TaskRequest<T> {
             Prompt::Goal(goal) => {
                 let cell = cell_of_goal(bundle, goal)?;
                 goal_cell = Some(cell);
+                let every = self
+                    .replan_tokens
+                    .unwrap_or(bundle.config.motion.goal_replan_tokens);
+                if every > 0 {
+                    plan = Some(GoalPlan::new(cell, aim_of_goal(bundle, goal)?, every));
+                }
                 let tokens = bundle.template.prompt(
                     &bundle.text,
                     self.task,
@@ -245,6 +265,7 @@ impl<T> TaskRequest<T> {
             length,
             prompt,
             goal_cell,
+            plan,
             prompt_truncated,
         })
     }
@@ -359,6 +380,7 @@ impl CheckedRequest {
                     sample_seed(self.params.seed, i),
                     self.length,
                 )
+                .with_plan(self.plan.clone())
             })
             .collect();
         Ok((sequences, input_codes))
@@ -471,6 +493,14 @@ fn cell_of_goal(bundle: &ModelBundle, goal: Goal) -> Result<u32, GenerateError> 
             "cell {cell} is outside the grid of {} cells",
             grid.cell_count()
         ))),
+    }
+}
+
+/// The point a goal plan aims at: the requested point, or the centre of the requested cell.
+fn aim_of_goal(bundle: &ModelBundle, goal: Goal) -> Result<(f32, f32), GenerateError> {
+    match goal {
+        Goal::Point { x, y } => Ok((x, y)),
+        Goal::Cell(cell) => Ok(bundle.config.goal_grid.cell_center(cell)?),
     }
 }
 

@@ -9,6 +9,7 @@ use std::collections::HashMap;
 
 use candle_core::Tensor;
 
+use super::goal_plan::GoalPlan;
 use super::sampling::{Sampler, SamplingParams};
 use crate::model::gpt2::{Gpt2, GptError, HeadRows, KvCache, Outputs, SequenceStep};
 use crate::model::template::{Gait, Phase, Task, Template};
@@ -42,6 +43,8 @@ pub struct Sequence {
     sampler: Sampler,
     length: AnswerLength,
     pub finish: Option<FinishReason>,
+    /// Goal samples reached in receding horizon (see [`super::goal_plan`]).
+    pub plan: Option<GoalPlan>,
 }
 
 /// Where a sequence stood before a step, to undo a step that failed part-way.
@@ -89,7 +92,26 @@ impl Sequence {
             sampler: Sampler::new(sampling, seed),
             length,
             finish: None,
+            plan: None,
         }
+    }
+
+    pub fn with_plan(mut self, plan: Option<GoalPlan>) -> Self {
+        self.plan = plan;
+        self
+    }
+
+    /// Starts the model over from `prompt`; the answer so far stays (the next step prefills
+    /// the new prompt, then continues the answer from there).
+    pub fn restart(&mut self, prompt: Vec<u32>) {
+        self.prompt = prompt;
+        self.cache.rewind(0);
+    }
+
+    /// Ends the answer here, as if the model had emitted `end_token`.
+    pub fn end_now(&mut self, end_token: u32) {
+        self.generated.push(end_token);
+        self.finish = Some(FinishReason::EndToken);
     }
 
     /// The decoding phase, holding the end token back until the minimum length.
@@ -254,25 +276,24 @@ impl<'a> Stepper<'a> {
     }
 }
 
-/// Runs sequences to completion in one batch (what the CLI uses; the serving engine drives
-/// [`Stepper::step`] itself so that requests can join and leave).
-pub fn run_to_completion(
-    stepper: &mut Stepper<'_>,
-    sequences: &mut [Sequence],
-) -> Result<(), GptError> {
-    let mut batch: Vec<&mut Sequence> = sequences.iter_mut().collect();
-    while batch.iter().any(|s| !s.is_finished()) {
-        stepper.step(&mut batch)?;
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::model::presets::{random_bundle, Preset};
     use crate::model::template::{OutputKind, TaskPrefixes};
     use crate::model::vocabulary::VocabLayout;
+
+    /// Runs sequences to completion in one batch.
+    fn run_to_completion(
+        stepper: &mut Stepper<'_>,
+        sequences: &mut [Sequence],
+    ) -> Result<(), GptError> {
+        let mut batch: Vec<&mut Sequence> = sequences.iter_mut().collect();
+        while batch.iter().any(|s| !s.is_finished()) {
+            stepper.step(&mut batch)?;
+        }
+        Ok(())
+    }
 
     /// A random GPT over the published vocabulary: these properties need no trained weights.
     fn tiny_model() -> Gpt2 {

@@ -23,6 +23,7 @@ use super::batcher::{
 };
 use super::fault::{self, Phase};
 use super::generate::GenerateError;
+use super::goal_plan;
 use super::output::{decode_finished, FinishOptions};
 use super::request::CheckedRequest;
 use super::stepper::{Checkpoint, Sequence, Stepper};
@@ -430,12 +431,13 @@ impl Worker {
                 mine.push((i - offset, id));
             }
             offset += count;
+            self.follow_plans(r, &mine);
             if !mine.is_empty() && r.first_token.is_none() {
                 r.first_token = Some(now);
                 metrics::histogram!("motionglot_time_to_first_token_seconds")
                     .record(now.duration_since(r.queued.submitted).as_secs_f64());
             }
-            let streams = !mine.is_empty() && r.queued.delivery.stream;
+            let streams = !mine.is_empty() && r.queued.delivery.stream && !r.failed;
             due.push(if streams {
                 self.stream_tokens(r, &mine)
             } else {
@@ -443,6 +445,21 @@ impl Worker {
             });
         }
         self.release_chunks(running, due);
+    }
+
+    /// Lets the goal plans of the samples that just advanced look at where they stand.
+    fn follow_plans(&self, r: &mut Running, mine: &[(usize, u32)]) {
+        let bundle = &self.bundle;
+        let sequences = &mut r.sequences;
+        let followed = guarded("following the goal plan", || {
+            for &(sample, _) in mine {
+                goal_plan::after_token(bundle, &mut sequences[sample])?;
+            }
+            Ok(())
+        });
+        if let Err(e) = followed {
+            r.fail(e);
+        }
     }
 
     /// Sends a request's new tokens and advances its motion streams; returns the windowed

@@ -60,6 +60,19 @@ pub struct MotionConfig {
     pub max_text_tokens: usize,
     /// Longest prompt (prefix, input and control tokens) the service accepts.
     pub max_prompt_tokens: usize,
+    /// Goal requests look at where the robot stands and re-aim the model every this many
+    /// motion codes (see `engine::goal_plan`); 0 samples the whole path open loop, as the paper
+    /// does. Requests may choose their own.
+    #[serde(default = "default_goal_replan_tokens")]
+    pub goal_replan_tokens: usize,
+}
+
+/// Four codes (0.8 s): measured on the shipped model, fewer re-aim before the motion gets
+/// under way, more let it overshoot (see the model card).
+pub const DEFAULT_GOAL_REPLAN_TOKENS: usize = 4;
+
+fn default_goal_replan_tokens() -> usize {
+    DEFAULT_GOAL_REPLAN_TOKENS
 }
 
 impl Default for MotionConfig {
@@ -71,6 +84,7 @@ impl Default for MotionConfig {
             max_robot_tokens: 100,
             max_text_tokens: 64,
             max_prompt_tokens: 128,
+            goal_replan_tokens: DEFAULT_GOAL_REPLAN_TOKENS,
         }
     }
 }

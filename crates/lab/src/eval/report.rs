@@ -113,6 +113,9 @@ pub struct GaitReport {
 pub struct GoalReport {
     pub cells: usize,
     pub samples_per_cell: usize,
+    /// The bundle's receding horizon (motion codes between two looks; 0: open loop), which
+    /// every figure here but the `open_loop_` ones uses.
+    pub replan_tokens: usize,
     pub samples: usize,
     pub failed: usize,
     /// % of samples ending inside their goal cell.
@@ -124,6 +127,12 @@ pub struct GoalReport {
     pub success_seen_cells: Option<f64>,
     /// Mean distance (m) from a sample's end point to its cell's centre.
     pub mean_end_distance_m: Option<f64>,
+    /// Mean length of the sampled motions (s).
+    pub mean_duration_s: Option<f64>,
+    /// The model alone: the same cells and seeds, each path sampled whole from the goal token.
+    pub open_loop_success: Option<f64>,
+    pub open_loop_success_held_out_cells: Option<f64>,
+    pub open_loop_mean_end_distance_m: Option<f64>,
     pub diversity: Option<f64>,
     /// Diversity of the real goal trajectories of the chosen cells.
     pub real_diversity: Option<f64>,
@@ -384,6 +393,38 @@ impl EvalReport {
                 g.success,
                 None,
                 Some(62.0),
+                1,
+            ),
+            row(
+                "Goal reaching",
+                "Success, open loop (the model alone) % ↑",
+                g.open_loop_success,
+                None,
+                Some(62.0),
+                1,
+            ),
+            row(
+                "Goal reaching",
+                "Success, open loop, held-out cells % ↑",
+                g.open_loop_success_held_out_cells,
+                None,
+                None,
+                1,
+            ),
+            row(
+                "Goal reaching",
+                "End distance to cell centre, open loop (m) ↓",
+                g.open_loop_mean_end_distance_m,
+                None,
+                None,
+                2,
+            ),
+            row(
+                "Goal reaching",
+                "Mean motion length (s)",
+                g.mean_duration_s,
+                None,
+                None,
                 1,
             ),
             row(

@@ -18,7 +18,8 @@ use motionglot_core::model::template::Task;
 #[derive(Debug, Clone)]
 pub enum Prompt {
     Text(String),
-    GoalCell(u32),
+    /// A goal cell, re-aimed every so many codes (0: open loop; None: the bundle's choice).
+    GoalCell { cell: u32, replan_tokens: Option<usize> },
     Motion(MotionInput),
 }
 
@@ -134,9 +135,16 @@ fn submit(engine: &Engine, job: &Job, params: GenerationParams) -> Result<Pendin
         (Task::Robot, Prompt::Text(text)) => {
             Pending::Robot(go(engine, TaskRequest::robot(text, None, params))?)
         }
-        (Task::Goal, Prompt::GoalCell(cell)) => {
-            Pending::Robot(go(engine, TaskRequest::goal(Goal::Cell(cell), params))?)
-        }
+        (
+            Task::Goal,
+            Prompt::GoalCell {
+                cell,
+                replan_tokens,
+            },
+        ) => Pending::Robot(go(
+            engine,
+            TaskRequest::goal(Goal::Cell(cell), params).replanning_every(replan_tokens),
+        )?),
         (Task::Human, Prompt::Text(text)) => {
             Pending::Human(go(engine, TaskRequest::human(text, params))?)
         }

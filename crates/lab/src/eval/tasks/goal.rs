@@ -51,18 +51,6 @@ pub(in crate::eval) fn goal_reaching(cx: &Context, data: &EvalData) -> GoalRepor
         "goal reaching: {} cells x {per_cell}",
         cells.len()
     ));
-    let jobs: Vec<Job> = cells
-        .iter()
-        .enumerate()
-        .map(|(i, &cell)| Job {
-            task: Task::Goal,
-            input: Prompt::GoalCell(cell),
-            samples: per_cell,
-            seed: phase_seed(cx.options.seed, Phase::Goal, i),
-            sampling: cx.options.sampling,
-        })
-        .collect();
-    let results = cx.run(&jobs, "goal reaching");
     let chosen: BTreeSet<u32> = cells.iter().copied().collect();
     let real: Vec<Vec<f64>> = goals
         .iter()
@@ -71,12 +59,82 @@ pub(in crate::eval) fn goal_reaching(cx: &Context, data: &EvalData) -> GoalRepor
         .collect();
     let scaler = Standardizer::fit(&real);
     let standardise = |f: &[f64]| scaler.as_ref().map_or_else(|| f.to_vec(), |s| s.apply(f));
+    let sample = |replan_tokens| {
+        let jobs: Vec<Job> = cells
+            .iter()
+            .enumerate()
+            .map(|(i, &cell)| Job {
+                task: Task::Goal,
+                input: Prompt::GoalCell {
+                    cell,
+                    replan_tokens,
+                },
+                samples: per_cell,
+                seed: phase_seed(cx.options.seed, Phase::Goal, i),
+                sampling: cx.options.sampling,
+            })
+            .collect();
+        let label = match replan_tokens {
+            Some(0) => "goal reaching, open loop",
+            _ => "goal reaching",
+        };
+        score(cx, &cells, &held_out, &cx.run(&jobs, label), &standardise)
+    };
+    let planned = sample(None);
+    let open_loop = sample(Some(0));
+    let real: Vec<Vec<f64>> = real.iter().map(|f| standardise(f)).collect();
+    let round_trip = round_trip(cx, goals.iter().filter(|(c, _)| chosen.contains(c)));
+    GoalReport {
+        cells: cells.len(),
+        samples_per_cell: per_cell,
+        replan_tokens: cx.bundle.config.motion.goal_replan_tokens,
+        samples: planned.samples,
+        failed: planned.failed,
+        success: planned.success,
+        held_out_cells: cells.iter().filter(|c| held_out.contains(c)).count(),
+        success_held_out_cells: planned.success_held_out_cells,
+        success_seen_cells: planned.success_seen_cells,
+        mean_end_distance_m: planned.mean_end_distance_m,
+        mean_duration_s: planned.mean_duration_s,
+        open_loop_success: open_loop.success,
+        open_loop_success_held_out_cells: open_loop.success_held_out_cells,
+        open_loop_mean_end_distance_m: open_loop.mean_end_distance_m,
+        diversity: cx.diversity(&planned.features, 3),
+        real_diversity: cx.diversity(&real, 4),
+        mmod: mmod(&planned.groups),
+        round_trip_success: round_trip.success,
+        round_trip_end_error_m: round_trip.end_error_m,
+    }
+}
+
+/// Success and end distance of one way of sampling, with the samples' standardised features
+/// (overall and per cell) for Diversity and MMod.
+struct Scored {
+    samples: usize,
+    failed: usize,
+    success: Option<f64>,
+    success_held_out_cells: Option<f64>,
+    success_seen_cells: Option<f64>,
+    mean_end_distance_m: Option<f64>,
+    mean_duration_s: Option<f64>,
+    features: Vec<Vec<f64>>,
+    groups: Vec<Vec<Vec<f64>>>,
+}
+
+fn score(
+    cx: &Context,
+    cells: &[u32],
+    held_out: &BTreeSet<u32>,
+    results: &[Vec<crate::eval::runner::Outcome>],
+    standardise: &dyn Fn(&[f64]) -> Vec<f64>,
+) -> Scored {
+    let grid = &cx.bundle.config.goal_grid;
     let (mut reached, mut failed, mut total) = (0, 0, 0);
     let (mut reached_held_out, mut total_held_out) = (0, 0);
-    let mut distances = Vec::new();
-    let mut all = Vec::new();
+    let (mut distances, mut durations) = (Vec::new(), Vec::new());
+    let mut features = Vec::new();
     let mut groups = Vec::new();
-    for (&cell, outs) in cells.iter().zip(&results) {
+    for (&cell, outs) in cells.iter().zip(results) {
         let centre = grid.cell_center(cell).ok();
         let mut group = Vec::new();
         let is_held_out = held_out.contains(&cell);
@@ -96,29 +154,23 @@ pub(in crate::eval) fn goal_reaching(cx: &Context, data: &EvalData) -> GoalRepor
                     distances.push(d);
                 }
             }
+            durations.push(f64::from(s.duration_s));
             let f = standardise(&robot_features(&s.velocities, cx.fps));
-            all.push(f.clone());
+            features.push(f.clone());
             group.push(f);
         }
         groups.push(group);
     }
-    let real: Vec<Vec<f64>> = real.iter().map(|f| standardise(f)).collect();
-    let round_trip = round_trip(cx, goals.iter().filter(|(c, _)| chosen.contains(c)));
-    GoalReport {
-        cells: cells.len(),
-        samples_per_cell: per_cell,
+    Scored {
         samples: total,
         failed,
         success: percent(reached, total),
-        held_out_cells: cells.iter().filter(|c| held_out.contains(c)).count(),
         success_held_out_cells: percent(reached_held_out, total_held_out),
         success_seen_cells: percent(reached - reached_held_out, total - total_held_out),
         mean_end_distance_m: metrics::mean(&distances),
-        diversity: cx.diversity(&all, 3),
-        real_diversity: cx.diversity(&real, 4),
-        mmod: mmod(&groups),
-        round_trip_success: round_trip.success,
-        round_trip_end_error_m: round_trip.end_error_m,
+        mean_duration_s: metrics::mean(&durations),
+        features,
+        groups,
     }
 }
 

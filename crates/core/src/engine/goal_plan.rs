@@ -1,0 +1,180 @@
+//! Receding-horizon goal reaching. A GPT that has to land a whole path in a 0.5 m cell from a
+//! single goal token must integrate every velocity it emits, which a small model does not
+//! learn (its open-loop samples end metres away). So the service does the integration: every
+//! `every` motion codes it decodes the codes so far, takes the pose they reach, and re-asks the
+//! model for the goal as seen from there (a fresh goal prompt; the codes emitted so far stay the
+//! answer). The answer ends as soon as a look finds the robot inside the goal cell, when the
+//! model ends it, or at the length limit. (Holding the model's end token back until arrival
+//! was measured too: it overshoots more than it saves, 75 against 79 % on the shipped model.)
+
+use super::generate::GenerateError;
+use super::stepper::Sequence;
+use crate::model::bundle::ModelBundle;
+use crate::model::template::{Task, TaskInput};
+use crate::motion::robot::{integrate, velocities_from_flat, GoalGrid, Pose2};
+
+/// Where a goal sample is headed and how often it looks again.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GoalPlan {
+    /// The goal cell; arriving inside it ends the answer.
+    pub cell: u32,
+    /// The point aimed at, in the start frame (the requested point, or the cell's centre).
+    pub aim: (f32, f32),
+    /// Motion codes between two looks.
+    pub every: usize,
+    /// Codes of the answer when the model was last re-aimed.
+    aimed_at: usize,
+}
+
+impl GoalPlan {
+    pub fn new(cell: u32, aim: (f32, f32), every: usize) -> Self {
+        Self {
+            cell,
+            aim,
+            every: every.max(1),
+            aimed_at: 0,
+        }
+    }
+
+    fn is_due(&self, codes: usize) -> bool {
+        codes >= self.aimed_at + self.every
+    }
+}
+
+/// What a look at the pose decided.
+#[derive(Debug, Clone, PartialEq)]
+enum Look {
+    Arrived,
+    /// Continue toward this cell, relative to the current pose.
+    Toward(u32),
+}
+
+/// The goal `aim` seen from `pose`, as a cell of `grid`. A goal beyond the grid's reach (the
+/// robot has wandered far off) is pulled onto its edge, in the same direction.
+fn relative_cell(grid: &GoalGrid, pose: Pose2, aim: (f32, f32)) -> u32 {
+    let (dx, dy) = (aim.0 - pose.x, aim.1 - pose.y);
+    let (sin, cos) = pose.heading.sin_cos();
+    let (forward, left) = (cos * dx + sin * dy, -sin * dx + cos * dy);
+    let reach = grid.size_m() / 2.0 - grid.cell_m() / 2.0;
+    let scale = (reach / forward.abs().max(left.abs()).max(f32::MIN_POSITIVE)).min(1.0);
+    let (x, y) = (forward * scale, left * scale);
+    grid.cell_of(x, y)
+        .or_else(|| grid.cell_of(0.0, 0.0))
+        .unwrap_or(0)
+}
+
+fn look(grid: &GoalGrid, plan: &GoalPlan, pose: Pose2) -> Look {
+    if grid.contains(plan.cell, pose.x, pose.y) {
+        Look::Arrived
+    } else {
+        Look::Toward(relative_cell(grid, pose, plan.aim))
+    }
+}
+
+/// The pose at the end of the motion tokens `ids`, decoded and integrated from the start.
+fn pose_after(bundle: &ModelBundle, ids: &[u32]) -> Result<Pose2, GenerateError> {
+    let range = &bundle.template.layout.robot_motion;
+    let codes: Vec<u32> = ids.iter().filter_map(|&id| range.code(id)).collect();
+    if codes.is_empty() {
+        return Ok(Pose2::default());
+    }
+    let features = bundle.robot.decode(&codes)?.flatten_all()?.to_vec1::<f32>()?;
+    let velocities = velocities_from_flat(&features)?;
+    let path = integrate(&velocities, bundle.config.motion.fps, Pose2::default())?;
+    Ok(path.last().copied().unwrap_or_default())
+}
+
+/// Looks again where a goal sample's plan is due after its latest token: ends it on arrival,
+/// or restarts its prompt toward the goal as seen from where it stands.
+pub fn after_token(bundle: &ModelBundle, sequence: &mut Sequence) -> Result<(), GenerateError> {
+    if sequence.is_finished() {
+        return Ok(());
+    }
+    let Some(plan) = sequence.plan.as_ref() else {
+        return Ok(());
+    };
+    let codes = sequence.generated.len();
+    if !plan.is_due(codes) {
+        return Ok(());
+    }
+    let pose = pose_after(bundle, &sequence.generated)?;
+    match look(&bundle.config.goal_grid, plan, pose) {
+        Look::Arrived => sequence.end_now(bundle.template.end_token(Task::Goal)),
+        Look::Toward(cell) => {
+            let prompt = bundle.template.prompt(
+                &bundle.text,
+                Task::Goal,
+                &TaskInput::GoalCell(cell),
+                None,
+            )?;
+            sequence.restart(prompt);
+            if let Some(plan) = sequence.plan.as_mut() {
+                plan.aimed_at = codes;
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(x: f32, y: f32, heading: f32) -> Pose2 {
+        Pose2 { x, y, heading }
+    }
+
+    #[test]
+    fn the_goal_is_seen_from_the_robots_pose() {
+        let grid = GoalGrid::default();
+        let ahead = |cell| grid.cell_center(cell).unwrap();
+        // Standing at the start, the goal is where it was asked.
+        let cell = grid.cell_of(2.2, -1.3).unwrap();
+        assert_eq!(relative_cell(&grid, Pose2::default(), (2.2, -1.3)), cell);
+        // Two metres on and turned left by 90 degrees, a goal 3 m ahead of the start lies 1 m
+        // to the robot's right.
+        let (x, y) = ahead(relative_cell(
+            &grid,
+            pose(2.0, 0.0, std::f32::consts::FRAC_PI_2),
+            (3.0, 0.0),
+        ));
+        assert!(x.abs() < 0.3 && (y + 1.0).abs() < 0.3, "({x}, {y})");
+        // Behind the robot.
+        let (x, y) = ahead(relative_cell(&grid, pose(1.0, 1.0, 0.0), (-2.0, 1.0)));
+        assert!((x + 3.0).abs() < 0.3 && y.abs() < 0.3, "({x}, {y})");
+    }
+
+    #[test]
+    fn a_goal_out_of_reach_is_pulled_onto_the_grid_edge_in_its_direction() {
+        let grid = GoalGrid::default();
+        let cell = relative_cell(&grid, pose(-6.0, -3.0, 0.0), (6.5, 0.0));
+        let (x, y) = grid.cell_center(cell).unwrap();
+        assert!(x > 6.4, "at the far edge: {x}");
+        // 12.5 m ahead and 3 m to the left, scaled to the edge: about 1.6 m to the left.
+        assert!((y - 3.0 * 6.5 / 12.5).abs() < 0.3, "{y}");
+        for heading in [0.0f32, 1.0, 2.5, -2.0] {
+            let far = relative_cell(&grid, pose(0.0, 0.0, heading), (1e6, -1e6));
+            assert!(far < grid.cell_count());
+        }
+    }
+
+    #[test]
+    fn a_look_from_inside_the_cell_is_an_arrival() {
+        let grid = GoalGrid::default();
+        let cell = grid.cell_of(1.1, 0.6).unwrap();
+        let plan = GoalPlan::new(cell, grid.cell_center(cell).unwrap(), 4);
+        assert_eq!(look(&grid, &plan, pose(1.05, 0.55, 2.0)), Look::Arrived);
+        assert!(matches!(look(&grid, &plan, pose(0.0, 0.0, 0.0)), Look::Toward(_)));
+    }
+
+    #[test]
+    fn a_look_is_due_every_so_many_codes() {
+        let mut plan = GoalPlan::new(0, (0.0, 0.0), 4);
+        assert!(!plan.is_due(3));
+        assert!(plan.is_due(4));
+        plan.aimed_at = 4;
+        assert!(!plan.is_due(7));
+        assert!(plan.is_due(8));
+        assert_eq!(GoalPlan::new(0, (0.0, 0.0), 0).every, 1);
+    }
+}
