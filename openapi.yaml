@@ -662,6 +662,7 @@ components:
       - cell_m
       - cells
       - order
+      - replan_tokens
       properties:
         size_m:
           type: number
@@ -676,6 +677,12 @@ components:
         order:
           type: string
           description: How cells are numbered.
+        replan_tokens:
+          type: integer
+          description: |-
+            Goal requests re-aim the model every this many motion tokens unless they say
+            otherwise (0: open loop).
+          minimum: 0
     GoalOutcome:
       type: object
       description: Where a goal-task sample ended relative to its goal cell.
@@ -1170,6 +1177,17 @@ components:
           description: The goal as a grid cell (row * 28 + col; see GET /v1/models).
           maximum: 783
           minimum: 0
+        replan_tokens:
+          type:
+          - integer
+          - 'null'
+          format: int32
+          description: |-
+            Look where the robot stands and re-aim the model at the goal every this many motion
+            tokens (0.2 s each); 0 samples the whole path open loop, as the paper does. Default:
+            `goal_grid.replan_tokens` of GET /v1/models.
+          minimum: 0
+          maximum: 100
         options:
           $ref: '#/components/schemas/GenerationOptions'
         stream:

@@ -524,6 +524,50 @@ async fn results_do_not_depend_on_batching() {
 }
 
 #[tokio::test]
+async fn goal_plans_re_aim_the_model_and_do_not_depend_on_batching() {
+    let server = Server::start(&[]);
+    let body = |seed: u64, replan: u32| {
+        json!({"goal": {"x": 2.0, "y": -1.0}, "replan_tokens": replan,
+               "options": {"seed": seed, "max_tokens": 40, "min_tokens": 30}})
+    };
+    let (status, alone) = server.post("/v1/robot/goal", body(5, 3)).await;
+    assert_eq!(status, 200, "{alone}");
+    let mut others = Vec::new();
+    for seed in 0..6u64 {
+        let url = server.url("/v1/robot/goal");
+        let other =
+            json!({"cell": 300 + seed, "replan_tokens": seed, "options": {"seed": seed, "n": 3}});
+        others.push(tokio::spawn(async move {
+            let r = client().post(url).json(&other).send().await.unwrap();
+            r.status().as_u16()
+        }));
+    }
+    let (_, batched) = server.post("/v1/robot/goal", body(5, 3)).await;
+    for o in others {
+        assert_eq!(o.await.unwrap(), 200);
+    }
+    let tokens = |v: &Value| v["samples"][0]["tokens"].as_array().unwrap().clone();
+    assert_eq!(tokens(&alone), tokens(&batched));
+    assert_eq!(
+        alone["samples"][0]["velocities"],
+        batched["samples"][0]["velocities"]
+    );
+    // Open loop, same seed: the same codes until the first look, another answer after it
+    // (an arrival cannot end it before the 30 codes asked for).
+    let (_, open) = server.post("/v1/robot/goal", body(5, 0)).await;
+    let (planned, open) = (tokens(&alone), tokens(&open));
+    assert!(planned.len() >= 30, "{}", planned.len());
+    assert_eq!(planned[..3], open[..3]);
+    assert_ne!(planned, open, "the plan changed nothing");
+    let (status, error) = server.post("/v1/robot/goal", body(5, 101)).await;
+    assert_eq!(status, 422, "{error}");
+    assert!(error["error"]["message"]
+        .as_str()
+        .unwrap()
+        .contains("replan_tokens"));
+}
+
+#[tokio::test]
 async fn a_burst_over_the_queue_gets_429_and_the_rest_succeeds() {
     let server = Server::start(&["--max-queue", "2", "--max-batch-size", "2"]);
     let mut requests = Vec::new();

@@ -1,6 +1,6 @@
 //! The shipped default model: it loads, its config validates, it fits the size budget, and for
 //! fixed prompts and seeds its robot motions go the commanded way, held-out words included,
-//! goal requests head for the goal and waves raise the named hand.
+//! goal requests reach the goal cell and waves raise the named hand.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -214,7 +214,7 @@ fn held_out_synonyms_are_understood() {
 }
 
 #[test]
-fn goal_requests_head_for_the_goal_held_out_cells_included() {
+fn goal_requests_reach_the_goal_cell_held_out_cells_included() {
     use motionglot_core::motion::robot::GoalGrid;
     let grid = GoalGrid::default();
     // Two metres ahead: a cell of the training pairs; and the test-only cell nearest (2, 1).
@@ -228,32 +228,41 @@ fn goal_requests_head_for_the_goal_held_out_cells_included() {
         .filter(|&c| motionglot_lab::data::is_held_out_cell(c))
         .min_by(|&a, &b| distance_to(a, 2.0, 1.0).total_cmp(&distance_to(b, 2.0, 1.0)))
         .unwrap();
-    let mut reached = 0;
     for (cell, seed) in [(seen, "24"), (held_out, "25")] {
-        let out = generate(&[
-            "--task",
-            "goal",
-            "--goal-cell",
-            &cell.to_string(),
-            "--seed",
-            seed,
-            "-n",
-            "8",
-        ]);
+        let goal = |replan: &str| {
+            generate(&[
+                "--task",
+                "goal",
+                "--goal-cell",
+                &cell.to_string(),
+                "--seed",
+                seed,
+                "-n",
+                "8",
+                "--replan-tokens",
+                replan,
+            ])
+        };
+        // In receding horizon (the service's default) most samples end inside the 0.5 m cell.
+        let planned = goal("4");
+        let reached = passing(&planned["samples"], |s| s["goal"]["reached"] == true);
+        assert!(
+            reached >= 5,
+            "cell {cell}: {reached} of 8 samples reached it"
+        );
+        // The model alone, open loop, rarely lands in the cell but heads for it.
+        let open = goal("0");
         let start = distance_to(cell, 0.0, 0.0);
-        let nearer = passing(&out["samples"], |s| {
+        let nearer = passing(&open["samples"], |s| {
             let end = &s["end_pose"];
             let (x, y) = (end["x"].as_f64().unwrap(), end["y"].as_f64().unwrap());
             distance_to(cell, x as f32, y as f32) < start
         });
         assert!(
             nearer >= 5,
-            "cell {cell}: {nearer} of 8 samples ended nearer than the start"
+            "cell {cell}: {nearer} of 8 open-loop samples ended nearer than the start"
         );
-        reached += passing(&out["samples"], |s| s["goal"]["reached"] == true);
     }
-    // Reaching the 0.5 m cell itself is rare (about 6 % on the test split): some must.
-    assert!(reached >= 1, "no sample reached its cell");
 }
 
 #[test]

@@ -280,6 +280,10 @@ pub struct GenerateArgs {
     /// Goal cell id (instead of --goal).
     #[arg(long)]
     goal_cell: Option<u32>,
+    /// Goal task: re-aim at the goal every this many motion tokens (0: open loop; default:
+    /// the bundle's).
+    #[arg(long)]
+    replan_tokens: Option<usize>,
     /// Motion codes to caption, comma separated.
     #[arg(long, value_delimiter = ',')]
     codes: Option<Vec<u32>>,
@@ -326,7 +330,9 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
             run::<_, wire::RobotSample>(&bundle, TaskRequest::robot(text()?, gait, params), &args)?
         }
         Task::Goal => {
-            run::<_, wire::RobotSample>(&bundle, TaskRequest::goal(goal(&args)?, params), &args)?
+            let request =
+                TaskRequest::goal(goal(&args)?, params).replanning_every(args.replan_tokens);
+            run::<_, wire::RobotSample>(&bundle, request, &args)?
         }
         Task::Human => {
             run::<_, wire::HumanSample>(&bundle, TaskRequest::human(text()?, params), &args)?

@@ -29,6 +29,10 @@ pub struct RobotClientArgs {
     /// A goal "X,Y" in metres (x forward, y left).
     #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
     goal: Option<Vec<f32>>,
+    /// With --goal: re-aim at the goal every this many motion tokens (0: open loop; default:
+    /// the server's model's).
+    #[arg(long, requires = "goal")]
+    replan_tokens: Option<u32>,
     #[arg(long, value_enum, default_value = "asap")]
     pacing: PacingArg,
     /// Force the gait of a text command (trot or gallop).
@@ -106,6 +110,7 @@ fn request(args: &RobotClientArgs) -> anyhow::Result<pb::StreamRobotMotionReques
             PacingArg::Asap => pb::Pacing::Asap,
             PacingArg::Realtime => pb::Pacing::Realtime,
         } as i32,
+        replan_tokens: args.replan_tokens,
         limits: Some(pb::VelocityLimits {
             forward_max: args.max_forward,
             backward_max: args.max_backward,

@@ -61,6 +61,8 @@ pub struct BundleLimits {
     robot: MotionLimits,
     goal_half_m: f32,
     goal_cells: u32,
+    /// A goal request re-aims at most every answer's worth of robot tokens.
+    max_robot_tokens: usize,
     /// Samples per request: the engine's batch size caps it below `MAX_SAMPLES`.
     max_samples: usize,
 }
@@ -106,6 +108,7 @@ impl BundleLimits {
             },
             goal_half_m: grid.size_m() / 2.0,
             goal_cells: grid.cell_count(),
+            max_robot_tokens: bundle.config.motion.max_robot_tokens,
             max_samples: MAX_SAMPLES,
         })
     }
@@ -142,6 +145,7 @@ pub fn document(limits: &BundleLimits) -> Value {
     edit("RobotCaptionRequest", &|s| robot_caption(s, &limits.robot));
     edit("RobotGoalRequest", &|s| {
         s["properties"]["cell"]["maximum"] = json!(limits.goal_cells - 1);
+        s["properties"]["replan_tokens"]["maximum"] = json!(limits.max_robot_tokens);
         exactly_one_of(s, &[("goal", "object"), ("cell", "integer")]);
     });
     edit("GoalPoint", &|s| {

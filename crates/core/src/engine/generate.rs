@@ -2,9 +2,9 @@
 //! need no serving engine), and the errors of generation.
 
 use super::batcher::{Report, RequestStats};
+use super::goal_plan;
 use super::output::{decode_finished, FinishOptions, TaskOutput};
 use super::request::TaskRequest;
-use super::goal_plan;
 use super::stepper::{Sequence, Stepper};
 use crate::model::bundle::ModelBundle;
 use crate::model::gpt2::GptError;
@@ -49,9 +49,9 @@ pub fn generate<T: TaskOutput>(
     let mut stepper = Stepper::new(&bundle.gpt, &bundle.template);
     while sequences.iter().any(|s| !s.is_finished()) {
         let mut batch: Vec<&mut Sequence> = sequences.iter_mut().collect();
-        for (i, _) in stepper.step(&mut batch)? {
-            goal_plan::after_token(bundle, batch[i])?;
-        }
+        stepper.step(&mut batch)?;
+        batch.retain(|s| goal_plan::is_due(s));
+        goal_plan::look(bundle, &mut batch)?;
     }
     let options = FinishOptions {
         include_features,

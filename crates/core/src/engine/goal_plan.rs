@@ -7,6 +7,10 @@
 //! model ends it, or at the length limit. (Holding the model's end token back until arrival
 //! was measured too: it overshoots more than it saves, 75 against 79 % on the shipped model.)
 
+use std::collections::BTreeMap;
+
+use candle_core::Tensor;
+
 use super::generate::GenerateError;
 use super::stepper::Sequence;
 use crate::model::bundle::ModelBundle;
@@ -63,42 +67,73 @@ fn relative_cell(grid: &GoalGrid, pose: Pose2, aim: (f32, f32)) -> u32 {
         .unwrap_or(0)
 }
 
-fn look(grid: &GoalGrid, plan: &GoalPlan, pose: Pose2) -> Look {
-    if grid.contains(plan.cell, pose.x, pose.y) {
+/// Arrival ends the answer only once it `may_end` (a request's minimum length); until then
+/// the robot is kept near the goal.
+fn look_from(grid: &GoalGrid, plan: &GoalPlan, pose: Pose2, may_end: bool) -> Look {
+    if may_end && grid.contains(plan.cell, pose.x, pose.y) {
         Look::Arrived
     } else {
         Look::Toward(relative_cell(grid, pose, plan.aim))
     }
 }
 
-/// The pose at the end of the motion tokens `ids`, decoded and integrated from the start.
-fn pose_after(bundle: &ModelBundle, ids: &[u32]) -> Result<Pose2, GenerateError> {
+/// Whether `sequence` follows a plan that is due for a look after its latest token.
+pub fn is_due(sequence: &Sequence) -> bool {
+    !sequence.is_finished()
+        && sequence
+            .plan
+            .as_ref()
+            .is_some_and(|plan| plan.is_due(sequence.generated.len()))
+}
+
+/// Looks where each of `due` (sequences [`is_due`]) stands: ends it on arrival, or restarts
+/// its prompt toward the goal as seen from there. Their motions are decoded in shared VQ-VAE
+/// batches, one per length (the samples of a request share theirs), since a look costs one
+/// decode of the whole motion so far and most of that is per-call overhead on small decoders.
+pub fn look(bundle: &ModelBundle, due: &mut [&mut Sequence]) -> Result<(), GenerateError> {
     let range = &bundle.template.layout.robot_motion;
-    let codes: Vec<u32> = ids.iter().filter_map(|&id| range.code(id)).collect();
-    if codes.is_empty() {
-        return Ok(Pose2::default());
+    let codes: Vec<Vec<u32>> = due
+        .iter()
+        .map(|s| {
+            s.generated
+                .iter()
+                .filter_map(|&id| range.code(id))
+                .collect()
+        })
+        .collect();
+    let mut by_length: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for (i, c) in codes.iter().enumerate() {
+        by_length.entry(c.len()).or_default().push(i);
     }
-    let features = bundle.robot.decode(&codes)?.flatten_all()?.to_vec1::<f32>()?;
-    let velocities = velocities_from_flat(&features)?;
+    let mut poses = vec![Pose2::default(); due.len()];
+    for (length, members) in by_length {
+        if length == 0 {
+            continue;
+        }
+        let batch: Vec<&[u32]> = members.iter().map(|&i| codes[i].as_slice()).collect();
+        let features = bundle.robot.decode_batch(&batch)?;
+        for (&i, features) in members.iter().zip(features) {
+            poses[i] = end_pose(bundle, &features)?;
+        }
+    }
+    for (sequence, pose) in due.iter_mut().zip(poses) {
+        follow(bundle, sequence, pose)?;
+    }
+    Ok(())
+}
+
+/// The pose at the end of a motion's raw features, integrated from the start.
+fn end_pose(bundle: &ModelBundle, features: &Tensor) -> Result<Pose2, GenerateError> {
+    let velocities = velocities_from_flat(&features.flatten_all()?.to_vec1::<f32>()?)?;
     let path = integrate(&velocities, bundle.config.motion.fps, Pose2::default())?;
     Ok(path.last().copied().unwrap_or_default())
 }
 
-/// Looks again where a goal sample's plan is due after its latest token: ends it on arrival,
-/// or restarts its prompt toward the goal as seen from where it stands.
-pub fn after_token(bundle: &ModelBundle, sequence: &mut Sequence) -> Result<(), GenerateError> {
-    if sequence.is_finished() {
-        return Ok(());
-    }
+fn follow(bundle: &ModelBundle, sequence: &mut Sequence, pose: Pose2) -> Result<(), GenerateError> {
     let Some(plan) = sequence.plan.as_ref() else {
         return Ok(());
     };
-    let codes = sequence.generated.len();
-    if !plan.is_due(codes) {
-        return Ok(());
-    }
-    let pose = pose_after(bundle, &sequence.generated)?;
-    match look(&bundle.config.goal_grid, plan, pose) {
+    match look_from(&bundle.config.goal_grid, plan, pose, sequence.may_end()) {
         Look::Arrived => sequence.end_now(bundle.template.end_token(Task::Goal)),
         Look::Toward(cell) => {
             let prompt = bundle.template.prompt(
@@ -107,6 +142,7 @@ pub fn after_token(bundle: &ModelBundle, sequence: &mut Sequence) -> Result<(), 
                 &TaskInput::GoalCell(cell),
                 None,
             )?;
+            let codes = sequence.generated.len();
             sequence.restart(prompt);
             if let Some(plan) = sequence.plan.as_mut() {
                 plan.aimed_at = codes;
@@ -163,8 +199,18 @@ mod tests {
         let grid = GoalGrid::default();
         let cell = grid.cell_of(1.1, 0.6).unwrap();
         let plan = GoalPlan::new(cell, grid.cell_center(cell).unwrap(), 4);
-        assert_eq!(look(&grid, &plan, pose(1.05, 0.55, 2.0)), Look::Arrived);
-        assert!(matches!(look(&grid, &plan, pose(0.0, 0.0, 0.0)), Look::Toward(_)));
+        assert_eq!(
+            look_from(&grid, &plan, pose(1.05, 0.55, 2.0), true),
+            Look::Arrived
+        );
+        assert!(matches!(
+            look_from(&grid, &plan, pose(1.05, 0.55, 2.0), false),
+            Look::Toward(_)
+        ));
+        assert!(matches!(
+            look_from(&grid, &plan, pose(0.0, 0.0, 0.0), true),
+            Look::Toward(_)
+        ));
     }
 
     #[test]

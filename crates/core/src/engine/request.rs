@@ -206,6 +206,12 @@ impl<T> TaskRequest<T> {
             Prompt::Goal(goal) => {
                 let cell = cell_of_goal(bundle, goal)?;
                 goal_cell = Some(cell);
+                let most = bundle.config.motion.max_robot_tokens;
+                if let Some(every) = self.replan_tokens.filter(|&n| n > most) {
+                    return Err(invalid(format!(
+                        "replan_tokens is {every}; at most {most} (the longest robot motion) is accepted, 0 for open loop"
+                    )));
+                }
                 let every = self
                     .replan_tokens
                     .unwrap_or(bundle.config.motion.goal_replan_tokens);

@@ -108,6 +108,11 @@ impl Sequence {
         self.cache.rewind(0);
     }
 
+    /// Whether the answer is long enough to end (its minimum length reached).
+    pub fn may_end(&self) -> bool {
+        self.generated.len() >= self.length.min
+    }
+
     /// Ends the answer here, as if the model had emitted `end_token`.
     pub fn end_now(&mut self, end_token: u32) {
         self.generated.push(end_token);
@@ -398,5 +403,29 @@ mod tests {
             .collect();
         run_to_completion(&mut stepper, &mut mixed).unwrap();
         assert_eq!(alone[0].generated, mixed[1].generated);
+    }
+
+    #[test]
+    fn a_restart_keeps_the_answer_and_continues_it_from_the_new_prompt() {
+        let model = tiny_model();
+        let t = template();
+        let mut stepper = Stepper::new(&model, &t);
+        let mut seq = sequence(&model, Task::Goal, 7);
+        seq.length = AnswerLength { min: 12, max: 12 };
+        for _ in 0..3 {
+            stepper.step(&mut [&mut seq]).unwrap();
+        }
+        let before = seq.generated.clone();
+        let prompt = vec![27, 18223, 51681, t.start_token(Task::Goal)];
+        seq.restart(prompt.clone());
+        assert_eq!(seq.generated, before);
+        stepper.step(&mut [&mut seq]).unwrap();
+        assert_eq!(seq.generated[..3], before[..]);
+        assert_eq!(seq.generated.len(), 4);
+        // The cache holds the new prompt only (its last position's output drew the 4th code).
+        assert_eq!(seq.cache.len(), prompt.len());
+        seq.end_now(t.end_token(Task::Goal));
+        assert_eq!(seq.finish, Some(FinishReason::EndToken));
+        assert_eq!(seq.answer().len(), 4);
     }
 }

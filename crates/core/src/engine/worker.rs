@@ -416,6 +416,7 @@ impl Worker {
     /// Reports the tokens of one step. `advanced` indexes the concatenated sequences of
     /// `running`.
     fn report_step(&self, mut running: Vec<&mut Running>, advanced: &[(usize, u32)]) {
+        self.follow_plans(&mut running);
         let now = Instant::now();
         let mut due = Vec::with_capacity(running.len());
         let mut offset = 0;
@@ -431,7 +432,6 @@ impl Worker {
                 mine.push((i - offset, id));
             }
             offset += count;
-            self.follow_plans(r, &mine);
             if !mine.is_empty() && r.first_token.is_none() {
                 r.first_token = Some(now);
                 metrics::histogram!("motionglot_time_to_first_token_seconds")
@@ -447,18 +447,31 @@ impl Worker {
         self.release_chunks(running, due);
     }
 
-    /// Lets the goal plans of the samples that just advanced look at where they stand.
-    fn follow_plans(&self, r: &mut Running, mine: &[(usize, u32)]) {
+    /// Lets the goal plans due after this step look where their samples stand, all requests'
+    /// in shared decodes; if that fails, request by request, so that a failure stays with the
+    /// request that causes it.
+    fn follow_plans(&self, running: &mut [&mut Running]) {
         let bundle = &self.bundle;
-        let sequences = &mut r.sequences;
-        let followed = guarded("following the goal plan", || {
-            for &(sample, _) in mine {
-                goal_plan::after_token(bundle, &mut sequences[sample])?;
+        let mut due: Vec<&mut Sequence> = running
+            .iter_mut()
+            .flat_map(|r| r.sequences.iter_mut())
+            .filter(|s| goal_plan::is_due(s))
+            .collect();
+        if due.is_empty() || guarded("goal plans", || goal_plan::look(bundle, &mut due)).is_ok() {
+            return;
+        }
+        for r in running.iter_mut() {
+            let mut due: Vec<&mut Sequence> = r
+                .sequences
+                .iter_mut()
+                .filter(|s| goal_plan::is_due(s))
+                .collect();
+            if due.is_empty() {
+                continue;
             }
-            Ok(())
-        });
-        if let Err(e) = followed {
-            r.fail(e);
+            if let Err(e) = guarded("the goal plan", || goal_plan::look(bundle, &mut due)) {
+                r.fail(e);
+            }
         }
     }
 

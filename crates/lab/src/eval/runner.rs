@@ -19,7 +19,10 @@ use motionglot_core::model::template::Task;
 pub enum Prompt {
     Text(String),
     /// A goal cell, re-aimed every so many codes (0: open loop; None: the bundle's choice).
-    GoalCell { cell: u32, replan_tokens: Option<usize> },
+    GoalCell {
+        cell: u32,
+        replan_tokens: Option<usize>,
+    },
     Motion(MotionInput),
 }
 

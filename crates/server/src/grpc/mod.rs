@@ -101,7 +101,8 @@ impl pb::motion_glot_service_server::MotionGlotService for MotionGlotService {
             Some(Target::Cell(c)) => Goal::Cell(c),
             None => return Err(Status::invalid_argument("give a goal or a cell")),
         };
-        let request = TaskRequest::goal(target, ClientOptions::from(r.options).params());
+        let request = TaskRequest::goal(target, ClientOptions::from(r.options).params())
+            .replanning_every(r.replan_tokens.map(|n| n as usize));
         self.unary(request, Delivery::default()).await
     }
 
@@ -163,15 +164,23 @@ impl pb::motion_glot_service_server::MotionGlotService for MotionGlotService {
         options.n = Some(1);
         let gait = gait_of(r.gait)?;
         let params = options.params();
+        let replan = r.replan_tokens.map(|n| n as usize);
         let request = match r.command {
+            Some(Command::Text(_)) if replan.is_some() => {
+                return Err(Status::invalid_argument(
+                    "replan_tokens is for goal commands only",
+                ))
+            }
             Some(Command::Text(text)) => TaskRequest::robot(text, gait, params),
             Some(_) if gait.is_some() => {
                 return Err(Status::invalid_argument(
                     "a gait can only be forced for text commands",
                 ))
             }
-            Some(Command::Goal(g)) => TaskRequest::goal(goal(g), params),
-            Some(Command::Cell(c)) => TaskRequest::goal(Goal::Cell(c), params),
+            Some(Command::Goal(g)) => TaskRequest::goal(goal(g), params).replanning_every(replan),
+            Some(Command::Cell(c)) => {
+                TaskRequest::goal(Goal::Cell(c), params).replanning_every(replan)
+            }
             None => return Err(Status::invalid_argument("give text, goal or cell")),
         };
         let pacing = pb::Pacing::try_from(r.pacing)

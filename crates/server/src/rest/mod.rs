@@ -113,7 +113,8 @@ pub async fn robot_goal(
         (None, Some(cell)) => Goal::Cell(cell),
         _ => return Err(invalid("give exactly one of goal or cell")),
     };
-    let request = TaskRequest::goal(goal, ClientOptions::from(&body.options).params());
+    let request = TaskRequest::goal(goal, ClientOptions::from(&body.options).params())
+        .replanning_every(body.replan_tokens.map(|n| n as usize));
     respond(
         &state,
         request,
@@ -301,6 +302,7 @@ pub async fn models(State(state): State<Arc<AppState>>) -> Json<ModelsResponse> 
                 cell = grid.cell_m(),
                 half = grid.size_m() / 2.0
             ),
+            replan_tokens: c.motion.goal_replan_tokens,
         },
         gpt: GptInfo { n_layer: c.gpt.n_layer, n_head: c.gpt.n_head, n_embd: c.gpt.n_embd, n_positions: c.gpt.n_positions },
     })

@@ -99,6 +99,12 @@ pub struct RobotGoalRequest {
     #[schema(minimum = 0, maximum = 783)]
     #[serde(default, deserialize_with = "json_rules::option")]
     pub cell: Option<u32>,
+    /// Look where the robot stands and re-aim the model at the goal every this many motion
+    /// tokens (0.2 s each); 0 samples the whole path open loop, as the paper does. Default:
+    /// `goal_grid.replan_tokens` of GET /v1/models.
+    #[schema(minimum = 0)]
+    #[serde(default, deserialize_with = "json_rules::option")]
+    pub replan_tokens: Option<u32>,
     #[serde(default, deserialize_with = "json_rules::object")]
     pub options: GenerationOptions,
     #[serde(default)]
@@ -467,6 +473,9 @@ pub struct GoalGridInfo {
     pub cells: u32,
     /// How cells are numbered.
     pub order: String,
+    /// Goal requests re-aim the model every this many motion tokens unless they say
+    /// otherwise (0: open loop).
+    pub replan_tokens: usize,
 }
 
 #[derive(Debug, Clone, Serialize, ToSchema)]
