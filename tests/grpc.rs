@@ -221,6 +221,7 @@ async fn unary_calls_cover_every_task() {
         .reach_goal(pb::ReachGoalRequest {
             target: Some(pb::reach_goal_request::Target::Cell(400)),
             options: options(1, 20),
+            replan_tokens: Some(2),
         })
         .await
         .unwrap()
@@ -320,10 +321,26 @@ async fn invalid_requests_get_invalid_argument() {
             y: 0.0,
         })),
         options: None,
+        replan_tokens: None,
     };
     let status = client.reach_goal(far).await.unwrap_err();
     assert_eq!(status.code(), Code::InvalidArgument);
     assert!(status.message().contains("outside"), "{}", status.message());
+    let replanned_text = pb::StreamRobotMotionRequest {
+        command: Some(Command::Text("walk forward".into())),
+        replan_tokens: Some(4),
+        ..Default::default()
+    };
+    let status = client
+        .stream_robot_motion(replanned_text)
+        .await
+        .unwrap_err();
+    assert_eq!(status.code(), Code::InvalidArgument);
+    assert!(
+        status.message().contains("replan_tokens"),
+        "{}",
+        status.message()
+    );
     let too_many = pb::GenerateRobotMotionRequest {
         text: "go".into(),
         options: Some(pb::GenerationOptions {
