@@ -47,6 +47,12 @@ pub struct LoadArgs {
     max_tokens: usize,
     #[arg(long, default_value = "walk forward, then turn left")]
     text: String,
+    /// Send goal requests for this point "X,Y" (metres) instead of the text command.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    goal: Option<Vec<f32>>,
+    /// With --goal: the requests' `replan_tokens` (0: open loop; default: the model's).
+    #[arg(long, requires = "goal")]
+    replan_tokens: Option<u32>,
     /// Precision of the GPT's dense-layer weights (in-process server only; default: the
     /// serving default).
     #[arg(long, value_enum, default_value = super::SERVING_DTYPE)]
@@ -57,6 +63,74 @@ pub struct LoadArgs {
     /// Give up on a level after this many seconds.
     #[arg(long, default_value_t = 600)]
     level_timeout_s: u64,
+}
+
+/// What each request of a load asks for.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) enum Command {
+    Text(String),
+    Goal {
+        x: f32,
+        y: f32,
+        replan_tokens: Option<u32>,
+    },
+}
+
+impl Command {
+    fn of(args: &LoadArgs) -> anyhow::Result<Self> {
+        Ok(match args.goal.as_deref() {
+            None => Command::Text(args.text.clone()),
+            Some(&[x, y]) => Command::Goal {
+                x,
+                y,
+                replan_tokens: args.replan_tokens,
+            },
+            Some(_) => bail!("--goal takes X,Y"),
+        })
+    }
+
+    fn path(&self) -> &'static str {
+        match self {
+            Command::Text(_) => "/v1/robot/motion",
+            Command::Goal { .. } => "/v1/robot/goal",
+        }
+    }
+
+    fn body(&self, options: serde_json::Value, stream: bool) -> serde_json::Value {
+        match self {
+            Command::Text(text) => json!({"text": text, "stream": stream, "options": options}),
+            Command::Goal {
+                x,
+                y,
+                replan_tokens,
+            } => {
+                let mut body =
+                    json!({"goal": {"x": x, "y": y}, "stream": stream, "options": options});
+                if let Some(n) = replan_tokens {
+                    body["replan_tokens"] = json!(n);
+                }
+                body
+            }
+        }
+    }
+
+    fn stream_request(&self) -> motionglot_server::grpc::pb::StreamRobotMotionRequest {
+        use motionglot_server::grpc::pb;
+        use pb::stream_robot_motion_request::Command as Wire;
+        let (command, replan_tokens) = match self {
+            Command::Text(text) => (Wire::Text(text.clone()), None),
+            Command::Goal {
+                x,
+                y,
+                replan_tokens,
+            } => (Wire::Goal(pb::GoalPoint { x: *x, y: *y }), *replan_tokens),
+        };
+        pb::StreamRobotMotionRequest {
+            command: Some(command),
+            replan_tokens,
+            ..Default::default()
+        }
+    }
 }
 
 pub(super) struct Timing {
@@ -76,6 +150,7 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
 
 async fn drive(args: LoadArgs) -> anyhow::Result<()> {
     let levels = args.concurrency.clone();
+    let command = Command::of(&args)?;
     let (base, bundle_name) = match &args.url {
         Some(url) => (url.trim_end_matches('/').to_string(), url.clone()),
         None => start_server(&args).await?,
@@ -103,12 +178,8 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
         let next = Arc::new(std::sync::atomic::AtomicUsize::new(0));
         let mut workers = Vec::new();
         for _ in 0..concurrency {
-            let (client, base, next, text) = (
-                client.clone(),
-                base.clone(),
-                next.clone(),
-                args.text.clone(),
-            );
+            let (client, base, next, command) =
+                (client.clone(), base.clone(), next.clone(), command.clone());
             let (max_tokens, protocol, mut grpc) = (args.max_tokens, args.protocol, channels.pop());
             workers.push(tokio::spawn(async move {
                 let mut results = Vec::new();
@@ -119,10 +190,10 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
                     }
                     let seed = index as u64;
                     let result = match grpc.as_mut() {
-                        Some(grpc) => one_stream(grpc, &text, max_tokens, seed).await,
+                        Some(grpc) => one_stream(grpc, &command, max_tokens, seed).await,
                         None => {
                             let sse = protocol == Protocol::RestSse;
-                            one_request(&client, &base, &text, max_tokens, seed, sse).await
+                            one_request(&client, &base, &command, max_tokens, seed, sse).await
                         }
                     };
                     results.push(result);
@@ -162,6 +233,7 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
         print_json(&json!({
             "bundle": bundle_name,
             "protocol": format!("{:?}", args.protocol),
+            "command": format!("{command:?}"),
             // Only known of the in-process server.
             "dtype": args.url.is_none().then(|| format!("{:?}", args.dtype)),
             "concurrency": concurrency,
@@ -239,15 +311,15 @@ async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
 pub(super) async fn one_request(
     client: &reqwest::Client,
     base: &str,
-    text: &str,
+    command: &Command,
     max_tokens: usize,
     seed: u64,
     stream: bool,
 ) -> anyhow::Result<Timing> {
     let started = Instant::now();
-    let body = json!({"text": text, "stream": stream, "options": {"seed": seed, "max_tokens": max_tokens}});
+    let body = command.body(json!({"seed": seed, "max_tokens": max_tokens}), stream);
     let response = client
-        .post(format!("{base}/v1/robot/motion"))
+        .post(format!("{base}{}", command.path()))
         .json(&body)
         .send()
         .await
@@ -309,22 +381,19 @@ pub(super) async fn one_stream(
     client: &mut motionglot_server::grpc::pb::motion_glot_service_client::MotionGlotServiceClient<
         tonic::transport::Channel,
     >,
-    text: &str,
+    command: &Command,
     max_tokens: usize,
     seed: u64,
 ) -> anyhow::Result<Timing> {
     use motionglot_server::grpc::pb;
     let started = Instant::now();
     let request = pb::StreamRobotMotionRequest {
-        command: Some(pb::stream_robot_motion_request::Command::Text(
-            text.to_string(),
-        )),
         options: Some(pb::GenerationOptions {
             seed: Some(seed),
             max_tokens: Some(max_tokens as u32),
             ..Default::default()
         }),
-        ..Default::default()
+        ..command.stream_request()
     };
     let mut stream = client.stream_robot_motion(request).await?.into_inner();
     let mut timing = Timing {
@@ -351,4 +420,35 @@ pub(super) fn percentiles(values: &mut [f64]) -> serde_json::Value {
     values.sort_by(f64::total_cmp);
     let at = |p: f64| values[((values.len() - 1) as f64 * p).round() as usize];
     json!({ "p50": at(0.5), "p90": at(0.9), "p99": at(0.99) })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn goal_loads_post_goal_requests_with_their_horizon() {
+        let goal = Command::Goal {
+            x: 3.0,
+            y: -1.5,
+            replan_tokens: Some(0),
+        };
+        assert_eq!(goal.path(), "/v1/robot/goal");
+        let body = goal.body(json!({"seed": 1}), true);
+        assert_eq!(body["goal"], json!({"x": 3.0, "y": -1.5}));
+        assert_eq!(body["replan_tokens"], 0);
+        assert_eq!(body["stream"], true);
+        let default = Command::Goal {
+            x: 1.0,
+            y: 1.0,
+            replan_tokens: None,
+        };
+        assert!(default.body(json!({}), false).get("replan_tokens").is_none());
+        let wire = goal.stream_request();
+        assert_eq!(wire.replan_tokens, Some(0));
+        let text = Command::Text("walk".into());
+        assert_eq!(text.path(), "/v1/robot/motion");
+        assert_eq!(text.body(json!({}), false)["text"], "walk");
+        assert_eq!(text.stream_request().replan_tokens, None);
+    }
 }

@@ -10,7 +10,7 @@ use anyhow::Context;
 use clap::Args;
 use serde_json::json;
 
-use super::load::{one_request, one_stream, percentiles};
+use super::load::{one_request, one_stream, percentiles, Command};
 use super::print_json;
 use motionglot_server::grpc::pb::motion_glot_service_client::MotionGlotServiceClient;
 
@@ -92,11 +92,11 @@ async fn drive(args: SoakArgs) -> anyhow::Result<()> {
             let mut turn = worker;
             while !stop.load(Ordering::Relaxed) {
                 let seed = seeds.fetch_add(1, Ordering::Relaxed);
-                let text = COMMANDS[turn % COMMANDS.len()];
+                let command = Command::Text(COMMANDS[turn % COMMANDS.len()].to_string());
                 let result = match turn % 3 {
-                    0 => one_request(&client, &base, text, max_tokens, seed, false).await,
-                    1 => one_request(&client, &base, text, max_tokens, seed, true).await,
-                    _ => one_stream(&mut grpc, text, max_tokens, seed).await,
+                    0 => one_request(&client, &base, &command, max_tokens, seed, false).await,
+                    1 => one_request(&client, &base, &command, max_tokens, seed, true).await,
+                    _ => one_stream(&mut grpc, &command, max_tokens, seed).await,
                 };
                 let mut w = window.lock().unwrap_or_else(|e| e.into_inner());
                 match result {
