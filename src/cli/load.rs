@@ -443,7 +443,10 @@ mod tests {
             y: 1.0,
             replan_tokens: None,
         };
-        assert!(default.body(json!({}), false).get("replan_tokens").is_none());
+        assert!(default
+            .body(json!({}), false)
+            .get("replan_tokens")
+            .is_none());
         let wire = goal.stream_request();
         assert_eq!(wire.replan_tokens, Some(0));
         let text = Command::Text("walk".into());
