@@ -9,13 +9,11 @@
 
 use std::collections::BTreeMap;
 
-use candle_core::Tensor;
-
 use super::generate::GenerateError;
 use super::stepper::Sequence;
 use crate::model::bundle::ModelBundle;
 use crate::model::template::{Task, TaskInput};
-use crate::motion::robot::{integrate, velocities_from_flat, GoalGrid, Pose2};
+use crate::motion::robot::{integrate, velocities_from_flat, BodyVelocity, GoalGrid, Pose2};
 
 /// Where a goal sample is headed and how often it looks again.
 #[derive(Debug, Clone, PartialEq)]
@@ -28,6 +26,10 @@ pub struct GoalPlan {
     pub every: usize,
     /// Codes of the answer when the model was last re-aimed.
     aimed_at: usize,
+    /// Leading codes whose frames no later code can change (the decoder's reach), and the pose
+    /// at the end of those frames: a look decodes only what follows them.
+    settled_codes: usize,
+    settled_pose: Pose2,
 }
 
 impl GoalPlan {
@@ -37,6 +39,8 @@ impl GoalPlan {
             aim,
             every: every.max(1),
             aimed_at: 0,
+            settled_codes: 0,
+            settled_pose: Pose2::default(),
         }
     }
 
@@ -99,46 +103,99 @@ pub fn is_due(sequence: &Sequence) -> bool {
 }
 
 /// Looks where each of `due` (sequences [`is_due`]) stands: ends it on arrival, or restarts
-/// its prompt toward the goal as seen from there. Their motions are decoded in shared VQ-VAE
-/// batches, one per length (the samples of a request share theirs), since a look costs one
-/// decode of the whole motion so far and most of that is per-call overhead on small decoders.
+/// its prompt toward the goal as seen from there. A look decodes only the codes whose frames
+/// can still change, with the decoder's left reach as context (the pose before them is kept
+/// from earlier looks), and the looks of a step share VQ-VAE batches, one per window length
+/// (the samples of a request share theirs).
 pub fn look(bundle: &ModelBundle, due: &mut [&mut Sequence]) -> Result<(), GenerateError> {
-    let range = &bundle.template.layout.robot_motion;
-    let codes: Vec<Vec<u32>> = due
-        .iter()
-        .map(|s| {
-            s.generated
-                .iter()
-                .filter_map(|&id| range.code(id))
-                .collect()
-        })
-        .collect();
-    let mut by_length: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
-    for (i, c) in codes.iter().enumerate() {
-        by_length.entry(c.len()).or_default().push(i);
-    }
-    let mut poses = vec![Pose2::default(); due.len()];
-    for (length, members) in by_length {
-        if length == 0 {
-            continue;
-        }
-        let batch: Vec<&[u32]> = members.iter().map(|&i| codes[i].as_slice()).collect();
-        let features = bundle.robot.decode_batch(&batch)?;
-        for (&i, features) in members.iter().zip(features) {
-            poses[i] = end_pose(bundle, &features)?;
-        }
-    }
+    let poses = current_poses(bundle, due)?;
     for (sequence, pose) in due.iter_mut().zip(poses) {
         follow(bundle, sequence, pose)?;
     }
     Ok(())
 }
 
-/// The pose at the end of a motion's raw features, integrated from the start.
-fn end_pose(bundle: &ModelBundle, features: &Tensor) -> Result<Pose2, GenerateError> {
-    let velocities = velocities_from_flat(&features.flatten_all()?.to_vec1::<f32>()?)?;
-    let path = integrate(&velocities, bundle.config.motion.fps, Pose2::default())?;
-    Ok(path.last().copied().unwrap_or_default())
+/// Where each of `due` stands after its codes so far; moves their settled codes on.
+fn current_poses(
+    bundle: &ModelBundle,
+    due: &mut [&mut Sequence],
+) -> Result<Vec<Pose2>, GenerateError> {
+    let range = &bundle.template.layout.robot_motion;
+    let reach = bundle.robot.vqvae.reach();
+    let windows: Vec<Window> = due
+        .iter()
+        .map(|s| {
+            let codes: Vec<u32> = s
+                .generated
+                .iter()
+                .filter_map(|&id| range.code(id))
+                .collect();
+            let settled = s.plan.as_ref().map_or(0, |p| p.settled_codes);
+            Window::new(codes, settled, reach.left, reach.right)
+        })
+        .collect();
+    let mut by_length: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for (i, w) in windows.iter().enumerate() {
+        by_length.entry(w.codes.len()).or_default().push(i);
+    }
+    let mut frames: Vec<Vec<BodyVelocity>> = vec![Vec::new(); due.len()];
+    for (length, members) in by_length {
+        if length == 0 {
+            continue;
+        }
+        let batch: Vec<&[u32]> = members
+            .iter()
+            .map(|&i| windows[i].codes.as_slice())
+            .collect();
+        let features = bundle.robot.decode_batch(&batch)?;
+        for (&i, features) in members.iter().zip(features) {
+            let all = velocities_from_flat(&features.flatten_all()?.to_vec1::<f32>()?)?;
+            let skip = windows[i].context_codes * bundle.robot.vqvae.frames_per_token();
+            frames[i] = all.get(skip..).unwrap_or_default().to_vec();
+        }
+    }
+    let fps = bundle.config.motion.fps;
+    let fpt = bundle.robot.vqvae.frames_per_token();
+    let mut poses = Vec::with_capacity(due.len());
+    for ((sequence, window), frames) in due.iter_mut().zip(&windows).zip(frames) {
+        let Some(plan) = sequence.plan.as_mut() else {
+            poses.push(Pose2::default());
+            continue;
+        };
+        let start = plan.settled_pose;
+        poses.push(end_of(&frames, fps, start)?);
+        let newly_settled = (window.settles - plan.settled_codes) * fpt;
+        plan.settled_pose = end_of(&frames[..newly_settled.min(frames.len())], fps, start)?;
+        plan.settled_codes = window.settles;
+    }
+    Ok(poses)
+}
+
+/// The codes one look decodes: `context_codes` of left context, then the codes from the first
+/// unsettled one to the end; `settles` is how many leading codes are settled after it.
+#[derive(Debug, Clone, PartialEq)]
+struct Window {
+    codes: Vec<u32>,
+    context_codes: usize,
+    settles: usize,
+}
+
+impl Window {
+    fn new(codes: Vec<u32>, settled: usize, left: usize, right: usize) -> Self {
+        let settled = settled.min(codes.len());
+        let start = settled.saturating_sub(left);
+        Self {
+            settles: codes.len().saturating_sub(right).max(settled),
+            context_codes: settled - start,
+            codes: codes[start..].to_vec(),
+        }
+    }
+}
+
+/// The pose after `frames`, integrated from `start`.
+fn end_of(frames: &[BodyVelocity], fps: f32, start: Pose2) -> Result<Pose2, GenerateError> {
+    let path = integrate(frames, fps, start)?;
+    Ok(path.last().copied().unwrap_or(start))
 }
 
 fn follow(bundle: &ModelBundle, sequence: &mut Sequence, pose: Pose2) -> Result<(), GenerateError> {
@@ -247,5 +304,62 @@ mod tests {
         assert!(!plan.is_due(7));
         assert!(plan.is_due(8));
         assert_eq!(GoalPlan::new(0, (0.0, 0.0), 0).every, 1);
+    }
+
+    #[test]
+    fn a_window_starts_the_decoders_reach_before_the_first_unsettled_code() {
+        let codes: Vec<u32> = (0..30).collect();
+        let w = Window::new(codes.clone(), 12, 9, 9);
+        assert_eq!((w.context_codes, w.codes[0], w.settles), (9, 3, 21));
+        let first = Window::new(codes.clone(), 0, 9, 9);
+        assert_eq!(
+            (first.context_codes, first.codes.len(), first.settles),
+            (0, 30, 21)
+        );
+        let short = Window::new(codes[..5].to_vec(), 0, 9, 9);
+        assert_eq!(short.settles, 0);
+    }
+
+    #[test]
+    fn windowed_looks_find_the_pose_of_the_whole_decode() {
+        use crate::engine::sampling::SamplingParams;
+        use crate::engine::stepper::AnswerLength;
+        use crate::model::presets::{random_bundle, Preset};
+        let dir = tempfile::tempdir().unwrap();
+        let bundle = random_bundle(Preset::Tiny, 4)
+            .unwrap()
+            .write(dir.path())
+            .unwrap();
+        let base = bundle.template.layout.robot_motion.ids().next().unwrap();
+        let codes: Vec<u32> = (0..60u32).map(|i| (i * 37 + 11) % 128).collect();
+        let length = AnswerLength { min: 0, max: 100 };
+        let mut sequence = Sequence::new(
+            &bundle.gpt,
+            Task::Goal,
+            None,
+            vec![base],
+            SamplingParams::default(),
+            0,
+            length,
+        )
+        .with_plan(Some(GoalPlan::new(0, (6.9, 6.9), 4)));
+        let fps = bundle.config.motion.fps;
+        let mut settled_ever = false;
+        for n in (4..=60).step_by(4) {
+            sequence.generated = codes[..n].iter().map(|&c| base + c).collect();
+            let seen = current_poses(&bundle, &mut [&mut sequence]).unwrap()[0];
+            let features = bundle.robot.decode(&codes[..n]).unwrap();
+            let flat = features.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let whole = end_of(&velocities_from_flat(&flat).unwrap(), fps, Pose2::default());
+            let whole = whole.unwrap();
+            assert!(
+                (seen.x - whole.x).abs() < 1e-3
+                    && (seen.y - whole.y).abs() < 1e-3
+                    && (seen.heading - whole.heading).abs() < 1e-3,
+                "{n} codes: windowed {seen:?}, whole {whole:?}"
+            );
+            settled_ever |= sequence.plan.as_ref().unwrap().settled_codes > 0;
+        }
+        assert!(settled_ever, "60 codes settle some");
     }
 }
