@@ -19,11 +19,11 @@ use crate::motion::robot::{integrate, velocities_from_flat, BodyVelocity, GoalGr
 #[derive(Debug, Clone, PartialEq)]
 pub struct GoalPlan {
     /// The goal cell; arriving inside it ends the answer.
-    pub cell: u32,
+    cell: u32,
     /// The point aimed at, in the start frame (the requested point, or the cell's centre).
-    pub aim: (f32, f32),
+    aim: (f32, f32),
     /// Motion codes between two looks.
-    pub every: usize,
+    every: usize,
     /// Codes of the answer when the model was last re-aimed.
     aimed_at: usize,
     /// Leading codes whose frames no later code can change (the decoder's reach), and the pose
