@@ -1034,6 +1034,7 @@ components:
       - limits
       - goal_grid
       - gpt
+      - synonyms
       properties:
         name:
           type: string
@@ -1065,6 +1066,13 @@ components:
           $ref: '#/components/schemas/GoalGridInfo'
         gpt:
           $ref: '#/components/schemas/GptInfo'
+        synonyms:
+          type: integer
+          description: |-
+            Words and phrases outside the model's training texts that text prompts replace with a
+            synonym it read (the bundle's `synonyms.tsv`; responses list the replacements in
+            `stats.replaced_words`).
+          minimum: 0
     Pose2:
       type: object
       description: |-
@@ -1084,11 +1092,24 @@ components:
         heading:
           type: number
           format: float
+    ReplacedWord:
+      type: object
+      required:
+      - word
+      - read_as
+      properties:
+        word:
+          type: string
+          description: As written in the request.
+        read_as:
+          type: string
+          description: What the model read instead.
     RequestStats:
       type: object
       required:
       - prompt_tokens
       - prompt_truncated
+      - replaced_words
       - generated_tokens
       - queue_ms
       - inference_ms
@@ -1102,6 +1123,13 @@ components:
           description: |-
             The text was cut to its longest prefix (at a word boundary) that fits the bundle's
             prompt budget (GET /v1/models' `limits.max_prompt_tokens`).
+        replaced_words:
+          type: array
+          items:
+            $ref: '#/components/schemas/ReplacedWord'
+          description: |-
+            Words of the text that the model never read in training, each replaced by a synonym
+            that it did read (the bundle's `synonyms.tsv`), in the order they occur.
         generated_tokens:
           type: integer
           minimum: 0

@@ -55,5 +55,5 @@ wait "$robot_pid"
   --checkpoint-every 250 --seed "$SEED" "${resume_flag[@]}" \
   > "$WORK/logs/gpt.json" 2> "$WORK/logs/gpt.log"
 
-"$BIN" train export --checkpoint "$WORK/ckpt/gpt" --out "$OUT"
+"$BIN" train export --checkpoint "$WORK/ckpt/gpt" --out "$OUT" --data "$WORK/data"
 echo "trained in $(( $(date +%s) - start )) s; bundle: $OUT" >&2

@@ -426,6 +426,15 @@ fn broken_bundles_name_the_file_and_the_problem() {
 
     let e = bundle_error(|d| std::fs::write(d.join("config.json"), "{ not json").unwrap());
     assert!(e.contains("config.json"), "{e}");
+
+    let e = bundle_error(|d| {
+        std::fs::write(
+            d.join("synonyms.tsv"),
+            "rearward\tbackward\n3 m\tthree meters\n",
+        )
+        .unwrap()
+    });
+    assert!(e.contains("synonyms.tsv") && e.contains("line 2"), "{e}");
 }
 
 #[test]

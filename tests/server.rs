@@ -524,6 +524,43 @@ async fn results_do_not_depend_on_batching() {
 }
 
 #[tokio::test]
+async fn words_the_model_never_read_are_read_as_their_synonyms() {
+    let dir = tempfile::tempdir().unwrap();
+    for entry in std::fs::read_dir(common::tiny_bundle()).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), dir.path().join(entry.file_name())).unwrap();
+    }
+    std::fs::write(
+        dir.path().join("synonyms.tsv"),
+        "rearward\tbackward\nmove back\tretreat\n",
+    )
+    .unwrap();
+    let server = Server::start_with(dir.path(), &[]);
+    let body = |text: &str| json!({"text": text, "options": {"seed": 7, "max_tokens": 20}});
+    let (status, rewritten) = server
+        .post("/v1/robot/motion", body("Move back, then walk rearward"))
+        .await;
+    assert_eq!(status, 200, "{rewritten}");
+    assert_eq!(
+        rewritten["stats"]["replaced_words"],
+        json!([
+            {"word": "Move back", "read_as": "retreat"},
+            {"word": "rearward", "read_as": "backward"}
+        ])
+    );
+    let (_, plain) = server
+        .post("/v1/robot/motion", body("Retreat, then walk backward"))
+        .await;
+    assert_eq!(plain["stats"]["replaced_words"], json!([]));
+    assert_eq!(rewritten["samples"], plain["samples"]);
+    let (status, human) = server
+        .post("/v1/human/motion", body("a person walks rearward"))
+        .await;
+    assert_eq!(status, 200, "{human}");
+    assert_eq!(human["stats"]["replaced_words"][0]["read_as"], "backward");
+}
+
+#[tokio::test]
 async fn goal_plans_re_aim_the_model_and_do_not_depend_on_batching() {
     let server = Server::start(&[]);
     let body = |seed: u64, replan: u32| {

@@ -203,14 +203,69 @@ fn robot_samples(text: &str, seed: &str) -> Value {
 #[test]
 fn held_out_synonyms_are_understood() {
     // Test-only lemmas of the lexicon (crates/lab/data/lexicon/words.tsv): no training or
-    // validation text contains them. (Others, "strafe" and "rearward" among them, are not
-    // understood yet: see the model card.)
+    // validation text contains them. These two the model gets without the bundle's synonyms
+    // (each is made of words it read: "move", "back", "clockwise").
     let back = robot_samples("move back two meters", "21");
     let n = passing(&back, |s| s["end_pose"]["x"].as_f64().unwrap() < -0.3);
     assert!(n >= 6, "\"move back\" went backward in {n} of 8 samples");
     let turn = robot_samples("rotate anticlockwise", "22");
     let n = passing(&turn, |s| s["end_pose"]["heading"].as_f64().unwrap() > 0.3);
     assert!(n >= 6, "\"anticlockwise\" turned left in {n} of 8 samples");
+}
+
+/// `generate` without the bundle's synonyms.tsv.
+fn robot_samples_as_written(text: &str, seed: &str) -> Value {
+    let args = [
+        "--task",
+        "robot",
+        "--text",
+        text,
+        "--seed",
+        seed,
+        "-n",
+        "8",
+        "--no-synonyms",
+    ];
+    generate(&args)["samples"].clone()
+}
+
+#[test]
+fn held_out_words_the_model_never_read_are_read_as_synonyms() {
+    // "rearward" (a test-only direction word) and "cheerfully" / "merrily" (test-only mood
+    // words) occur in no training text; the bundle's synonyms.tsv reads them as WordNet
+    // synonyms the model did read.
+    let out = generate(&[
+        "--task",
+        "robot",
+        "--text",
+        "walk rearward two meters",
+        "--seed",
+        "31",
+        "-n",
+        "8",
+    ]);
+    assert_eq!(
+        out["replaced_words"],
+        serde_json::json!([{"word": "rearward", "read_as": "back"}])
+    );
+    let n = passing(&out["samples"], |s| {
+        s["end_pose"]["x"].as_f64().unwrap() < -0.3
+    });
+    assert!(n >= 6, "\"rearward\" went backward in {n} of 8 samples");
+    for (text, seed) in [
+        ("cheerfully walk forward", "32"),
+        ("merrily walk forward", "33"),
+    ] {
+        let gallops = |samples: &Value| passing(samples, |s| s["gait"] == "gallop");
+        let n = gallops(&robot_samples(text, seed));
+        assert!(n >= 6, "{text:?} galloped in {n} of 8 samples");
+        // The model alone does not know the word: the synonym is what selects the gait.
+        let alone = gallops(&robot_samples_as_written(text, seed));
+        assert!(
+            alone < n,
+            "{text:?} galloped in {alone} of 8 samples without synonyms"
+        );
+    }
 }
 
 #[test]

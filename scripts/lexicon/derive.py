@@ -5,8 +5,8 @@
 
 WORDNET_DIR holds WordNet's index.* and data.* files (Debian/Ubuntu: `apt-get install
 wordnet-base`, /usr/share/wordnet). VADER_LEXICON is vader_lexicon.txt of the vaderSentiment
-package (`pip install vaderSentiment`). OUT_DIR receives words.tsv and sentiment.tsv (see
-crates/lab/data/lexicon/README.md). The output depends only on the inputs: rerunning it on
+package (`pip install vaderSentiment`). OUT_DIR receives words.tsv, sentiment.tsv and
+thesaurus.tsv (see crates/lab/data/lexicon/README.md). The output depends only on the inputs: rerunning it on
 the same releases gives the same bytes.
 
 Words are taken from hand-chosen seed synsets (named like NLTK: lemma.pos.NN = the NN-th
@@ -256,6 +256,99 @@ def derived_adverbs(wordnet, adjective_synsets):
     return found
 
 
+# A lemma's synonyms are looked for among its most frequent senses only (WordNet orders a
+# lemma's senses by frequency): rarer senses ("operate" = "run") would map common words astray.
+THESAURUS_SENSES = 3
+# Negative mood words a word of VADER valence this low or lower may stand for (nearest valence
+# first). Positive valence is no guide to the gait: calm words ("relaxed", "gently") score as
+# high as excited ones, so positive words get synonyms from WordNet alone.
+THESAURUS_NEGATIVE_VALENCE = -1.0
+THESAURUS_MOOD_CANDIDATES = 6
+
+
+def thesaurus(wordnet, vader, words, moods):
+    """For every WordNet lemma with a word of the tables among its synonyms, those words,
+    most likely first: its own synsets; for adjectives, the synsets they are similar to; for
+    adverbs, the adjective they derive from, then adjectives similar to it and their adverbs;
+    then, for adjectives and adverbs of strongly negative VADER valence, the tables' negative
+    mood words of that part of speech. A synonym counts only in a sense that is frequent for
+    both words (among the first THESAURUS_SENSES of each) and in the part of speech the table
+    uses the word in: "fairly" is "jolly" only in a sense no one means by "jolly"."""
+    parts = {"verb": {"v"}, "adv": {"r"}, "dir": {"r"}}
+    allowed = {word: parts[group.split(".")[0]] for group, word, _ in words}
+    for word, part, _, _ in moods:
+        allowed.setdefault(word, set()).add("r" if part == "adv" else "a")
+    adverbs_of = adverbs_by_adjective(wordnet)
+
+    def senses(pos, offset):
+        return [(w, pos, offset) for w in wordnet.synset(pos, offset)[0]]
+
+    rows = {}
+    for pos in ("v", "r", "a"):
+        for lemma, offsets in wordnet.index[pos].items():
+            word = phrase(lemma)
+            found = rows.setdefault(word, [])
+            for offset in offsets[:THESAURUS_SENSES]:
+                found.extend(senses(pos, offset))
+                pointers = wordnet.synset(pos, offset)[1]
+                if pos == "a":
+                    found.extend(w for t in targets(pointers, "&", "a") for w in senses("a", t))
+                if pos == "r":
+                    # The adjective an adverb derives from says what the adverb says; similar
+                    # adjectives and their adverbs say something near it ("briskly" for
+                    # "energetically"), so they come after it.
+                    for adjective in targets(pointers, "\\", "a"):
+                        similar = targets(wordnet.synset("a", adjective)[1], "&", "a")
+                        found.extend(adverbs_of.get(adjective, []))
+                        found.extend(senses("a", adjective))
+                        found.extend(w for t in similar for w in senses("a", t))
+                        found.extend(w for t in similar for w in adverbs_of.get(t, []))
+            score = vader.get(word)
+            if pos in ("r", "a") and score is not None and score <= THESAURUS_NEGATIVE_VALENCE:
+                part = "adv" if pos == "r" else "adj"
+                same = sorted((abs(float(s) - score), w) for w, p, m, s in moods
+                              if p == part and m == "negative")
+                found.extend((w, None, None) for _, w in same[:THESAURUS_MOOD_CANDIDATES])
+
+    def fits(candidate, pos, offset):
+        if pos is None:
+            return True
+        frequent = wordnet.index[pos].get(candidate.replace(" ", "_"), [])[:THESAURUS_SENSES]
+        return pos in allowed[candidate] and offset in frequent
+
+    lines = ["word\tcandidates"]
+    for word in sorted(rows):
+        if not re.fullmatch(r"[a-z]+([ '-][a-z]+)*", word):
+            continue
+        candidates = []
+        for w, pos, offset in rows[word]:
+            candidate = phrase(w).lower()
+            if candidate in allowed and candidate != word and candidate not in candidates \
+                    and fits(candidate, pos, offset):
+                candidates.append(candidate)
+        if candidates:
+            lines.append(f"{word}\t{','.join(candidates)}")
+    return lines
+
+
+def targets(pointers, symbol, pos):
+    return [target for s, target, target_pos in pointers if s == symbol and target_pos == pos]
+
+
+def adverbs_by_adjective(wordnet):
+    """Adjective synset -> (adverb, "r", adverb synset) for the adverbs WordNet derives from it
+    (pertainym pointers)."""
+    found = {}
+    for line in wordnet.data["r"].decode().splitlines():
+        if line.startswith(" "):
+            continue
+        offset = line.split(" ", 1)[0]
+        words, pointers, _ = wordnet.synset("r", offset)
+        for adjective in targets(pointers, "\\", "a"):
+            found.setdefault(adjective, []).extend((w, "r", offset) for w in words)
+    return found
+
+
 def load_vader(path):
     scores = {}
     for line in Path(path).read_text(encoding="utf-8").splitlines():
@@ -287,7 +380,10 @@ def main():
         split = "test" if held_out(word, {"happily", "calmly", "sadly"}) else "train"
         lines.append(f"mood.{mood}.{word}\t{word}\t{part}\t{mood}\t{score}\t{split}")
     (out / "sentiment.tsv").write_text("\n".join(lines) + "\n")
-    print(f"{len(words)} words, {len(moods)} sentiment words", file=sys.stderr)
+    synonyms = thesaurus(wordnet, vader, words, moods)
+    (out / "thesaurus.tsv").write_text("\n".join(synonyms) + "\n")
+    print(f"{len(words)} words, {len(moods)} sentiment words, {len(synonyms) - 1} thesaurus "
+          "entries", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -124,6 +124,7 @@ fn summary(bundle: &ModelBundle) -> serde_json::Value {
         "gpt": {"n_layer": c.gpt.n_layer, "n_head": c.gpt.n_head, "n_embd": c.gpt.n_embd, "n_positions": c.gpt.n_positions},
         "human_vqvae": c.human_vqvae,
         "robot_vqvae": c.robot_vqvae,
+        "synonyms": bundle.synonyms.len(),
         "bytes": bundle.size_on_disk(),
     })
 }

@@ -12,6 +12,7 @@ use clap::Args;
 
 use motionglot_core::engine::sampling::SamplingParams;
 use motionglot_core::model::bundle::{ModelBundle, DEFAULT_BUNDLE};
+use motionglot_core::model::synonyms::Synonyms;
 use motionglot_lab::data::DatasetSize;
 use motionglot_lab::eval::classifier::ClassifierConfig;
 use motionglot_lab::eval::data::DEFAULT_DATA_SEED;
@@ -24,6 +25,9 @@ pub struct EvalArgs {
     /// How the GPT's weights are stored while evaluating (compare a fast mode with f32).
     #[arg(long, value_enum, default_value = "f32")]
     dtype: super::WeightDtype,
+    /// Read text prompts as written, without the bundle's synonyms.tsv: the model alone.
+    #[arg(long)]
+    no_synonyms: bool,
     /// test (held-out combinations and phrasings) or val (in-distribution).
     #[arg(long, default_value = "test")]
     split: String,
@@ -119,11 +123,12 @@ fn execute(args: EvalArgs, out: &mut impl Write) -> anyhow::Result<()> {
         progress: !args.quiet,
     };
     options.validate()?;
-    let bundle = std::sync::Arc::new(ModelBundle::load_with_weights(
-        &args.bundle,
-        &Device::Cpu,
-        args.dtype.weights(),
-    )?);
+    let mut bundle =
+        ModelBundle::load_with_weights(&args.bundle, &Device::Cpu, args.dtype.weights())?;
+    if args.no_synonyms {
+        bundle.synonyms = Synonyms::default();
+    }
+    let bundle = std::sync::Arc::new(bundle);
     let data = match &args.data {
         Some(dir) => EvalData::load(dir, split, args.classifier_samples)
             .with_context(|| format!("reading the dataset at {}", dir.display()))?,

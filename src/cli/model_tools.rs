@@ -307,6 +307,9 @@ pub struct GenerateArgs {
     /// Include the raw 263-d features of human motions.
     #[arg(long)]
     include_features: bool,
+    /// Read the text as written, without the bundle's synonyms.tsv (the model alone).
+    #[arg(long)]
+    no_synonyms: bool,
     #[command(flatten)]
     sampling: SamplingArgs,
 }
@@ -314,7 +317,10 @@ pub struct GenerateArgs {
 pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
     let task: Task = args.task.parse()?;
     let gait = args.gait.as_deref().map(str::parse::<Gait>).transpose()?;
-    let bundle = ModelBundle::load(&args.bundle, &Device::Cpu)?;
+    let mut bundle = ModelBundle::load(&args.bundle, &Device::Cpu)?;
+    if args.no_synonyms {
+        bundle.synonyms = Default::default();
+    }
     let seed = args.sampling.seed();
     let params = GenerationParams {
         sampling: args.sampling.params(),
@@ -325,7 +331,7 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
     };
     let need = |what: &str| anyhow::anyhow!("task {task} needs {what}");
     let text = || args.text.clone().ok_or_else(|| need("--text"));
-    let samples = match task {
+    let (samples, replaced_words) = match task {
         Task::Robot => {
             run::<_, wire::RobotSample>(&bundle, TaskRequest::robot(text()?, gait, params), &args)?
         }
@@ -345,18 +351,30 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
             run::<_, wire::CaptionSample>(&bundle, TaskRequest::caption(motion, params), &args)?
         }
     };
-    print_json(&json!({ "task": task, "seed": seed, "samples": samples }))
+    print_json(&json!({
+        "task": task,
+        "seed": seed,
+        "replaced_words": replaced_words,
+        "samples": samples,
+    }))
 }
 
-/// Runs a request and converts its samples to the API's JSON form.
+/// Runs a request and converts its samples to the API's JSON form; also gives the words of
+/// the text that were read as synonyms, as `word: read_as` pairs.
 fn run<T: TaskOutput, W: From<T> + serde::Serialize>(
     bundle: &ModelBundle,
     request: TaskRequest<T>,
     args: &GenerateArgs,
-) -> anyhow::Result<serde_json::Value> {
+) -> anyhow::Result<(serde_json::Value, serde_json::Value)> {
     let report = run_generation(bundle, request, args.include_features)?;
+    let replaced: Vec<serde_json::Value> = report
+        .stats
+        .replaced_words
+        .iter()
+        .map(|r| json!({ "word": r.word, "read_as": r.read_as }))
+        .collect();
     let samples: Vec<W> = report.samples.into_iter().map(W::from).collect();
-    Ok(serde_json::to_value(samples)?)
+    Ok((serde_json::to_value(samples)?, replaced.into()))
 }
 
 fn goal(args: &GenerateArgs) -> anyhow::Result<Goal> {

@@ -1,4 +1,5 @@
-//! `motionglot train vqvae|gpt|export`: the training pipeline (see `motionglot_lab::train`).
+//! `motionglot train vqvae|gpt|export|synonyms`: the training pipeline (see
+//! `motionglot_lab::train`).
 
 use std::path::{Path, PathBuf};
 
@@ -30,6 +31,18 @@ pub enum TrainCommand {
     Gpt(GptArgs),
     /// Copy a stage-2 checkpoint into a clean bundle directory (validated on write).
     Export(ExportArgs),
+    /// Write a bundle's synonyms.tsv: the thesaurus words its training texts never use, each
+    /// with a synonym they do use (text prompts are rewritten with it).
+    Synonyms(SynonymsArgs),
+}
+
+#[derive(Args)]
+pub struct SynonymsArgs {
+    #[arg(long)]
+    bundle: PathBuf,
+    /// The dataset whose train split the bundle's GPT was trained on.
+    #[arg(long)]
+    data: PathBuf,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -161,6 +174,10 @@ pub struct ExportArgs {
     name: Option<String>,
     #[arg(long)]
     description: Option<String>,
+    /// The dataset the GPT was trained on: also writes the bundle's synonyms.tsv (as `train
+    /// synonyms` does).
+    #[arg(long)]
+    data: Option<PathBuf>,
 }
 
 pub fn run(command: TrainCommand) -> anyhow::Result<()> {
@@ -168,6 +185,10 @@ pub fn run(command: TrainCommand) -> anyhow::Result<()> {
         TrainCommand::Vqvae(args) => train_vq(args),
         TrainCommand::Gpt(args) => train_gpt(args),
         TrainCommand::Export(args) => export(args),
+        TrainCommand::Synonyms(args) => {
+            let count = write_synonyms(&args.bundle, &args.data)?;
+            print_json(&serde_json::json!({ "bundle": args.bundle, "synonyms": count }))
+        }
     }
 }
 
@@ -371,10 +392,34 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
         robot_vqvae: read(bundle::ROBOT_VQVAE_FILE)?,
     };
     let written = parts.write(&args.out)?;
+    let synonyms = match &args.data {
+        Some(data) => Some(write_synonyms(&args.out, data)?),
+        None => None,
+    };
     print_json(&serde_json::json!({
         "bundle": args.out,
         "name": written.config.name,
         "vocab_size": written.config.gpt.vocab_size,
         "bytes": written.size_on_disk(),
+        "synonyms": synonyms,
     }))
+}
+
+/// Writes `bundle`'s synonyms.tsv for the train texts of `data`, checks that the bundle loads
+/// with it, and returns the number of entries.
+fn write_synonyms(bundle_dir: &Path, data: &Path) -> anyhow::Result<usize> {
+    let config = bundle::read_config(&bundle_dir.join(bundle::CONFIG_FILE))?;
+    let texts = corpus_texts(data, &config.prefixes)?;
+    let synonyms = motionglot_lab::data::thesaurus::synonyms_for(&texts);
+    let path = bundle_dir.join(bundle::SYNONYMS_FILE);
+    std::fs::write(&path, synonyms.to_tsv())
+        .with_context(|| format!("writing {}", path.display()))?;
+    let loaded = motionglot_core::model::synonyms::Synonyms::read(&path)
+        .with_context(|| format!("reading back {}", path.display()))?;
+    anyhow::ensure!(
+        loaded == synonyms,
+        "{} does not read back as written",
+        path.display()
+    );
+    Ok(synonyms.len())
 }

@@ -42,7 +42,7 @@ use motionglot_core::motion::human::{FEATURE_DIM, JOINT_COUNT};
         ErrorBody, ErrorDetail, Sampling, GenerationOptions, RobotMotionRequest, GoalPoint,
         RobotGoalRequest, HumanFormat, HumanMotionRequest, HumanAnswerRequest, HumanCaptionRequest,
         RobotCaptionRequest, RobotMotionResponse, HumanMotionResponse, CaptionResponse,
-        ModelsResponse, Limits, GoalGridInfo, GptInfo, HealthResponse, RequestStats, RobotSample,
+        ModelsResponse, Limits, GoalGridInfo, GptInfo, HealthResponse, RequestStats, ReplacedWord, RobotSample,
         HumanSample, CaptionSample, GoalOutcome, FinishReason, Gait, Pose2, StreamEvent,
         StreamEventName,
     )),

@@ -28,4 +28,7 @@ motionglot train gpt --data data --human-vqvae ckpt/vq-human --robot-vqvae ckpt/
   --val-per-task 32 --checkpoint-every 250 --seed 1234 --resume > logs/gpt.json 2> logs/gpt-steps-750-12000.log
 
 motionglot train export --checkpoint ckpt/gpt --out models/motionglot-tiny
+# Added after training (2026-12-20): synonyms.tsv, the thesaurus words that no training text
+# uses, each read as one that does (`train export --data data` writes it in one go).
+motionglot train synonyms --bundle models/motionglot-tiny --data data
 motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md

@@ -19,6 +19,7 @@ use super::request::{CheckedRequest, TaskRequest};
 use super::stream::MotionChunk;
 use super::worker::{Queued, Worker};
 use crate::model::bundle::ModelBundle;
+use crate::model::synonyms::Replacement;
 use crate::model::template::{Gait, Task};
 use crate::motion::robot::VelocityLimits;
 
@@ -110,11 +111,13 @@ pub struct Report<T> {
     pub input_codes: Vec<u32>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RequestStats {
     pub prompt_tokens: usize,
     /// The text was cut to fit the prompt budget.
     pub prompt_truncated: bool,
+    /// Words of the text the model never read, and the synonyms it read instead.
+    pub replaced_words: Vec<Replacement>,
     pub generated_tokens: usize,
     pub queue_ms: f64,
     pub inference_ms: f64,

@@ -68,6 +68,7 @@ pub fn generate<T: TaskOutput>(
         stats: RequestStats {
             prompt_tokens: sequences.iter().map(Sequence::prompt_len).sum(),
             prompt_truncated: checked.prompt_truncated,
+            replaced_words: checked.replaced_words.clone(),
             generated_tokens: sequences.iter().map(|s| s.generated.len()).sum(),
             queue_ms: 0.0,
             inference_ms: elapsed,

@@ -10,6 +10,7 @@ use super::output::{CaptionSample, HumanSample, RobotSample};
 use super::sampling::{sample_seed, SamplingParams};
 use super::stepper::{AnswerLength, Sequence};
 use crate::model::bundle::{ModelBundle, MotionTokenizer};
+use crate::model::synonyms::Replacement;
 use crate::model::template::{Gait, OutputKind, Task, TaskInput, TemplateError};
 use crate::motion::human::{self, Pose};
 use crate::motion::robot::{self, BodyVelocity};
@@ -176,6 +177,8 @@ pub struct CheckedRequest {
     plan: Option<GoalPlan>,
     /// The text was cut to fit the prompt budget.
     pub prompt_truncated: bool,
+    /// Words of the text the model never read, replaced by the bundle's synonyms.
+    pub replaced_words: Vec<Replacement>,
 }
 
 #[derive(Debug)]
@@ -195,9 +198,12 @@ impl<T> TaskRequest<T> {
         let mut goal_cell = None;
         let mut plan = None;
         let mut prompt_truncated = false;
+        let mut replaced_words = Vec::new();
         let (prompt, prompt_len) = match self.prompt {
             Prompt::Text(text) => {
-                let text = check_text(self.task, &text)?;
+                let rewritten = bundle.synonyms.rewrite(&check_text(self.task, &text)?);
+                replaced_words = rewritten.replacements;
+                let text = rewritten.text;
                 let (tokens, truncated) = text_prompt(bundle, self.task, self.gait, &text)?;
                 prompt_truncated = truncated;
                 let len = tokens.len();
@@ -273,6 +279,7 @@ impl<T> TaskRequest<T> {
             goal_cell,
             plan,
             prompt_truncated,
+            replaced_words,
         })
     }
 }

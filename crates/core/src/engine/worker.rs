@@ -642,7 +642,7 @@ impl Worker {
                         &self.bundle,
                         decoded,
                         &r.options,
-                        stats,
+                        stats.clone(),
                         r.input_codes.clone(),
                     )
                 }),
@@ -676,6 +676,7 @@ fn stats(r: &Running, now: Instant) -> RequestStats {
     RequestStats {
         prompt_tokens: r.sequences.iter().map(Sequence::prompt_len).sum(),
         prompt_truncated: q.checked.prompt_truncated,
+        replaced_words: q.checked.replaced_words.clone(),
         generated_tokens: r.sequences.iter().map(|s| s.generated.len()).sum(),
         queue_ms: ms(r.admitted.duration_since(q.submitted)),
         inference_ms: ms(now.duration_since(r.admitted)),

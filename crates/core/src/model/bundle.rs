@@ -8,6 +8,7 @@
 //!   gpt2.safetensors          GPT-2 weights, HF names
 //!   vqvae_human.safetensors   T2M-GPT VQ-VAE weights (no `vqvae.` prefix) and
 //!   vqvae_robot.safetensors   `normalization.mean` / `normalization.std` [input_dim]
+//!   synonyms.tsv              optional: words outside the training texts -> words in them
 //! ```
 //! Loading checks every file and reports the file and the problem.
 
@@ -20,6 +21,7 @@ use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
 use super::gpt2::{self, Gpt2, Weights};
+use super::synonyms::Synonyms;
 use super::template::{TaskPrefixes, Template};
 use super::tokenizer::{check_layout, TextCodec};
 use super::vocabulary::VocabLayout;
@@ -31,6 +33,7 @@ pub const TOKENIZER_FILE: &str = "tokenizer.json";
 pub const GPT_FILE: &str = "gpt2.safetensors";
 pub const HUMAN_VQVAE_FILE: &str = "vqvae_human.safetensors";
 pub const ROBOT_VQVAE_FILE: &str = "vqvae_robot.safetensors";
+pub const SYNONYMS_FILE: &str = "synonyms.tsv";
 pub const MEAN_KEY: &str = "normalization.mean";
 pub const STD_KEY: &str = "normalization.std";
 pub const FORMAT_VERSION: u32 = 1;
@@ -259,6 +262,8 @@ pub struct ModelBundle {
     pub gpt: Gpt2,
     pub human: MotionTokenizer,
     pub robot: MotionTokenizer,
+    /// Applied to text prompts before tokenisation (see [`super::synonyms`]).
+    pub synonyms: Synonyms,
 }
 
 impl ModelBundle {
@@ -288,6 +293,7 @@ impl ModelBundle {
         let robot =
             load_motion_tokenizer(&dir.join(ROBOT_VQVAE_FILE), &config.robot_vqvae, device)?;
         let template = Template::new(config.vocabulary.clone(), config.prefixes.clone());
+        let synonyms = load_synonyms(&dir.join(SYNONYMS_FILE))?;
         Ok(Self {
             dir: dir.to_path_buf(),
             config,
@@ -296,6 +302,7 @@ impl ModelBundle {
             gpt,
             human,
             robot,
+            synonyms,
         })
     }
 
@@ -307,12 +314,20 @@ impl ModelBundle {
             GPT_FILE,
             HUMAN_VQVAE_FILE,
             ROBOT_VQVAE_FILE,
+            SYNONYMS_FILE,
         ]
         .iter()
         .filter_map(|f| std::fs::metadata(self.dir.join(f)).ok())
         .map(|m| m.len())
         .sum()
     }
+}
+
+fn load_synonyms(path: &Path) -> Result<Synonyms, BundleError> {
+    if !path.exists() {
+        return Ok(Synonyms::default());
+    }
+    Synonyms::read(path).map_err(|e| invalid(path, e))
 }
 
 fn require(path: &Path) -> Result<PathBuf, BundleError> {

@@ -5,6 +5,7 @@ pub mod bundle;
 pub mod gpt2;
 pub mod import;
 pub mod presets;
+pub mod synonyms;
 pub mod template;
 pub mod tokenizer;
 pub mod vocabulary;

@@ -101,6 +101,7 @@ pub mod robot_text;
 pub mod splits;
 pub mod summary;
 mod text;
+pub mod thesaurus;
 
 pub use files::{load_samples, load_split, LoadedSplit, SetKind, StoredSample};
 pub use goal::{goal_samples, is_held_out_cell, GoalSample};

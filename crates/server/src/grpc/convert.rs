@@ -77,10 +77,18 @@ pub fn pose_pb(p: Pose2) -> pb::Pose2D {
 }
 
 fn stats_pb<T>(r: &Report<T>) -> pb::Stats {
-    let s = r.stats;
+    let s = &r.stats;
     pb::Stats {
         prompt_tokens: s.prompt_tokens as u32,
         prompt_truncated: s.prompt_truncated,
+        replaced_words: s
+            .replaced_words
+            .iter()
+            .map(|r| pb::ReplacedWord {
+                word: r.word.clone(),
+                read_as: r.read_as.clone(),
+            })
+            .collect(),
         generated_tokens: s.generated_tokens as u32,
         queue_ms: s.queue_ms,
         inference_ms: s.inference_ms,

@@ -305,6 +305,7 @@ pub async fn models(State(state): State<Arc<AppState>>) -> Json<ModelsResponse> 
             replan_tokens: c.motion.goal_replan_tokens,
         },
         gpt: GptInfo { n_layer: c.gpt.n_layer, n_head: c.gpt.n_head, n_embd: c.gpt.n_embd, n_positions: c.gpt.n_positions },
+        synonyms: bundle.synonyms.len(),
     })
 }
 

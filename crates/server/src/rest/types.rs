@@ -352,11 +352,22 @@ impl From<output::CaptionSample> for CaptionSample {
 }
 
 #[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct ReplacedWord {
+    /// As written in the request.
+    pub word: String,
+    /// What the model read instead.
+    pub read_as: String,
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct RequestStats {
     pub prompt_tokens: usize,
     /// The text was cut to its longest prefix (at a word boundary) that fits the bundle's
     /// prompt budget (GET /v1/models' `limits.max_prompt_tokens`).
     pub prompt_truncated: bool,
+    /// Words of the text that the model never read in training, each replaced by a synonym
+    /// that it did read (the bundle's `synonyms.tsv`), in the order they occur.
+    pub replaced_words: Vec<ReplacedWord>,
     pub generated_tokens: usize,
     pub queue_ms: f64,
     pub inference_ms: f64,
@@ -365,10 +376,18 @@ pub struct RequestStats {
 
 impl<T> From<&Report<T>> for RequestStats {
     fn from(r: &Report<T>) -> Self {
-        let s = r.stats;
+        let s = &r.stats;
         RequestStats {
             prompt_tokens: s.prompt_tokens,
             prompt_truncated: s.prompt_truncated,
+            replaced_words: s
+                .replaced_words
+                .iter()
+                .map(|r| ReplacedWord {
+                    word: r.word.clone(),
+                    read_as: r.read_as.clone(),
+                })
+                .collect(),
             generated_tokens: s.generated_tokens,
             queue_ms: s.queue_ms,
             inference_ms: s.inference_ms,
@@ -451,6 +470,10 @@ pub struct ModelsResponse {
     pub limits: Limits,
     pub goal_grid: GoalGridInfo,
     pub gpt: GptInfo,
+    /// Words and phrases outside the model's training texts that text prompts replace with a
+    /// synonym it read (the bundle's `synonyms.tsv`; responses list the replacements in
+    /// `stats.replaced_words`).
+    pub synonyms: usize,
 }
 
 #[derive(Debug, Clone, Serialize, ToSchema)]

@@ -189,7 +189,10 @@ function statsText(response, started, firstChunk) {
   if (st.generated_tokens !== undefined) parts.push(`${st.generated_tokens} tokens generated`);
   parts.push(`round trip ${ms(performance.now() - started)}`);
   if (firstChunk !== null && firstChunk !== undefined) parts.push(`first frames after ${ms(firstChunk)}`);
-  return `Done: ${parts.join(' · ')}.`;
+  const replaced = (st.replaced_words || []).map((r) => `"${r.word}" as "${r.read_as}"`);
+  const read = replaced.length ? ` The model read ${replaced.join(', ')} (words it never saw in training).` : '';
+  const cut = st.prompt_truncated ? ' The text was cut to fit the prompt budget.' : '';
+  return `Done: ${parts.join(' · ')}.${read}${cut}`;
 }
 
 // ------------------------------------------------------------------ robot tasks

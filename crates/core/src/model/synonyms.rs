@@ -1,0 +1,293 @@
+//! Words the model never read, replaced by synonyms it did read.
+//!
+//! A model trained on a small corpus knows only that corpus's words: to it a synonym it never
+//! saw ("rearward" for "backward") is a string of sub-word pieces without meaning. A bundle may
+//! carry `synonyms.tsv`, one `word<TAB>replacement` line per word or phrase outside its
+//! training texts whose meaning a word of them has (built from a thesaurus by the lab's `train
+//! synonyms`); text prompts are rewritten with it before they are tokenised. Words and phrases
+//! match whole and case-insensitively; a replacement keeps the first letter's case.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+/// The replacements of one bundle (empty when it has no `synonyms.tsv`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Synonyms {
+    replacements: HashMap<String, String>,
+    /// Words in the longest phrase of the table.
+    longest_phrase: usize,
+}
+
+/// A replaced word or phrase of a prompt.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Replacement {
+    pub word: String,
+    pub read_as: String,
+}
+
+/// A prompt after replacement.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Rewritten {
+    pub text: String,
+    pub replacements: Vec<Replacement>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SynonymsError {
+    #[error("line {line}: {problem}")]
+    Line { line: usize, problem: String },
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
+impl Synonyms {
+    /// A table from `(word or phrase, replacement)` pairs; both are normalised to lower-case
+    /// words separated by single spaces.
+    pub fn new<'a>(pairs: impl IntoIterator<Item = (&'a str, &'a str)>) -> Self {
+        let mut table = Self::default();
+        for (word, read_as) in pairs {
+            let word = normalise(word);
+            table.longest_phrase = table.longest_phrase.max(word.split(' ').count());
+            table.replacements.insert(word, normalise(read_as));
+        }
+        table
+    }
+
+    pub fn parse(text: &str) -> Result<Self, SynonymsError> {
+        let mut pairs = Vec::new();
+        for (i, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let problem = |problem: &str| SynonymsError::Line {
+                line: i + 1,
+                problem: problem.to_string(),
+            };
+            let (word, read_as) = line
+                .split_once('\t')
+                .ok_or_else(|| problem("expected `word<TAB>replacement`"))?;
+            for field in [word, read_as] {
+                if !is_phrase(field) {
+                    return Err(problem(&format!(
+                        "{field:?} is not words of letters, hyphens and apostrophes"
+                    )));
+                }
+            }
+            pairs.push((word, read_as));
+        }
+        Ok(Self::new(pairs))
+    }
+
+    pub fn read(path: &Path) -> Result<Self, SynonymsError> {
+        Self::parse(&std::fs::read_to_string(path)?)
+    }
+
+    /// The table as `synonyms.tsv`, sorted.
+    pub fn to_tsv(&self) -> String {
+        let mut lines: Vec<String> = self
+            .replacements
+            .iter()
+            .map(|(word, read_as)| format!("{word}\t{read_as}\n"))
+            .collect();
+        lines.sort();
+        lines.concat()
+    }
+
+    pub fn len(&self) -> usize {
+        self.replacements.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.replacements.is_empty()
+    }
+
+    pub fn get(&self, word: &str) -> Option<&str> {
+        self.replacements.get(&normalise(word)).map(String::as_str)
+    }
+
+    /// `text` with every word or phrase of the table replaced, longest phrase first.
+    pub fn rewrite(&self, text: &str) -> Rewritten {
+        let spans: Vec<(usize, usize)> = words(text).collect();
+        let mut out = String::with_capacity(text.len());
+        let mut replacements = Vec::new();
+        let mut copied = 0;
+        let mut i = 0;
+        while i < spans.len() {
+            let found = (1..=self.longest_phrase.min(spans.len() - i))
+                .rev()
+                .filter(|&n| joined_by_spaces(text, &spans[i..i + n]))
+                .find_map(|n| {
+                    let (start, end) = (spans[i].0, spans[i + n - 1].1);
+                    let key = normalise(&text[start..end]);
+                    self.replacements.get(&key).map(|r| (n, start, end, r))
+                });
+            let Some((n, start, end, read_as)) = found else {
+                i += 1;
+                continue;
+            };
+            out.push_str(&text[copied..start]);
+            let word = &text[start..end];
+            out.push_str(&with_case_of(word, read_as));
+            replacements.push(Replacement {
+                word: word.to_string(),
+                read_as: read_as.clone(),
+            });
+            copied = end;
+            i += n;
+        }
+        out.push_str(&text[copied..]);
+        Rewritten {
+            text: out,
+            replacements,
+        }
+    }
+}
+
+/// Byte spans of the words of `text`: runs of letters, with hyphens and apostrophes inside.
+pub fn words(text: &str) -> impl Iterator<Item = (usize, usize)> + '_ {
+    let mut chars = text.char_indices().peekable();
+    std::iter::from_fn(move || {
+        let (start, first) = chars.find(|(_, c)| c.is_alphabetic())?;
+        let mut end = start + first.len_utf8();
+        while let Some(&(i, c)) = chars.peek() {
+            let joins = (c == '-' || c == '\'')
+                && text[i + c.len_utf8()..]
+                    .chars()
+                    .next()
+                    .is_some_and(char::is_alphabetic);
+            if !(c.is_alphabetic() || joins) {
+                break;
+            }
+            end = i + c.len_utf8();
+            chars.next();
+        }
+        Some((start, end))
+    })
+}
+
+/// Words separated by single spaces, nothing else.
+fn is_phrase(field: &str) -> bool {
+    field.split(' ').all(|piece| {
+        let mut spans = words(piece);
+        spans.next() == Some((0, piece.len())) && spans.next().is_none()
+    })
+}
+
+/// Every phrase of at most `longest` words of `text` (words joined by spaces only), normalised
+/// as the table's keys are: what a text offers for a table built from a corpus to leave alone.
+pub fn phrases(text: &str, longest: usize) -> Vec<String> {
+    let spans: Vec<(usize, usize)> = words(text).collect();
+    let mut found = Vec::new();
+    for i in 0..spans.len() {
+        for n in 1..=longest.min(spans.len() - i) {
+            if !joined_by_spaces(text, &spans[i..i + n]) {
+                break;
+            }
+            found.push(normalise(&text[spans[i].0..spans[i + n - 1].1]));
+        }
+    }
+    found
+}
+
+fn joined_by_spaces(text: &str, spans: &[(usize, usize)]) -> bool {
+    spans
+        .windows(2)
+        .all(|w| text[w[0].1..w[1].0].chars().all(|c| c == ' '))
+}
+
+fn normalise(phrase: &str) -> String {
+    phrase
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
+        .to_lowercase()
+}
+
+fn with_case_of(original: &str, replacement: &str) -> String {
+    let mut chars = replacement.chars();
+    match (original.chars().next(), chars.next()) {
+        (Some(o), Some(first)) if o.is_uppercase() => first.to_uppercase().chain(chars).collect(),
+        _ => replacement.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn table() -> Synonyms {
+        Synonyms::new([
+            ("rearward", "backward"),
+            ("move back", "retreat"),
+            ("anticlockwise", "counterclockwise"),
+        ])
+    }
+
+    #[test]
+    fn replaces_whole_words_and_phrases_keeping_the_rest() {
+        let r = table().rewrite("Move back 2 m, then turn anticlockwise; walk rearward!");
+        assert_eq!(
+            r.text,
+            "Retreat 2 m, then turn counterclockwise; walk backward!"
+        );
+        let pairs: Vec<(&str, &str)> = r
+            .replacements
+            .iter()
+            .map(|r| (r.word.as_str(), r.read_as.as_str()))
+            .collect();
+        assert_eq!(
+            pairs,
+            [
+                ("Move back", "retreat"),
+                ("anticlockwise", "counterclockwise"),
+                ("rearward", "backward")
+            ]
+        );
+    }
+
+    #[test]
+    fn leaves_parts_of_words_and_split_phrases_alone() {
+        let t = table();
+        for text in [
+            "walk rearwardly",
+            "move, back up",
+            "unrearward",
+            "move\nback",
+            "",
+        ] {
+            let r = t.rewrite(text);
+            assert_eq!(r.text, text);
+            assert!(r.replacements.is_empty());
+        }
+    }
+
+    #[test]
+    fn phrases_stop_at_punctuation() {
+        assert_eq!(
+            phrases("Walk  back, now", 2),
+            ["walk", "walk back", "back", "now"]
+        );
+    }
+
+    #[test]
+    fn words_are_letters_with_inner_hyphens_and_apostrophes() {
+        let text = "side-step, don't -go- 3x é";
+        let found: Vec<&str> = words(text).map(|(s, e)| &text[s..e]).collect();
+        assert_eq!(found, ["side-step", "don't", "go", "x", "é"]);
+    }
+
+    #[test]
+    fn parses_what_it_writes_and_rejects_malformed_lines() {
+        let t = table();
+        assert_eq!(Synonyms::parse(&t.to_tsv()).unwrap(), t);
+        assert_eq!(t.get("Move  Back"), Some("retreat"));
+        for bad in [
+            "rearward backward",
+            "rear ward\t",
+            "3 m\tthree meters",
+            "a\tb,c",
+        ] {
+            assert!(Synonyms::parse(bad).is_err(), "{bad:?} parsed");
+        }
+    }
+}

@@ -1,0 +1,93 @@
+//! The synonyms a bundle carries (see `motionglot_core::model::synonyms`), built from
+//! `data/lexicon/thesaurus.tsv` (WordNet 3.0 synonyms, similar adjectives and derived adverbs of
+//! the lexicon's words, and VADER's strongly negative words; `scripts/lexicon/derive.py`) and
+//! the texts a model was trained on: every word or phrase of the thesaurus that the texts never
+//! use gets the first of its candidates that they do use.
+
+use std::collections::{HashMap, HashSet};
+
+use motionglot_core::model::synonyms::{phrases, Synonyms};
+
+const THESAURUS_TSV: &str = include_str!("../../data/lexicon/thesaurus.tsv");
+
+/// The thesaurus: word or phrase -> candidate words, most fitting first.
+fn thesaurus() -> Vec<(&'static str, Vec<&'static str>)> {
+    THESAURUS_TSV
+        .lines()
+        .skip(1)
+        .filter_map(|line| line.split_once('\t'))
+        .map(|(word, candidates)| (word, candidates.split(',').collect()))
+        .collect()
+}
+
+/// The synonyms for a model trained on `texts`. A candidate the texts do not use either is
+/// followed one step further (its own candidates), so that an adverb whose only WordNet link
+/// is its adjective ("cheerfully" -> "cheerful") still finds a word of the texts.
+pub fn synonyms_for(texts: &[String]) -> Synonyms {
+    let entries = thesaurus();
+    let longest = entries
+        .iter()
+        .map(|(word, _)| word.split(' ').count())
+        .max()
+        .unwrap_or(1);
+    let known: HashSet<String> = texts.iter().flat_map(|t| phrases(t, longest)).collect();
+    let by_word: HashMap<&str, &[&str]> = entries.iter().map(|(w, c)| (*w, c.as_slice())).collect();
+    let choice = |word: &str| -> Option<&str> {
+        let direct = by_word.get(word)?;
+        let second = direct
+            .iter()
+            .filter_map(|c| by_word.get(c))
+            .flat_map(|c| c.iter());
+        direct
+            .iter()
+            .chain(second)
+            .copied()
+            .find(|c| *c != word && known.contains(*c))
+    };
+    Synonyms::new(
+        entries
+            .iter()
+            .filter(|(word, _)| !known.contains(*word))
+            .filter_map(|(word, _)| Some((*word, choice(word)?))),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn texts(lines: &[&str]) -> Vec<String> {
+        lines.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn unknown_words_get_a_known_synonym_and_known_words_stay() {
+        let synonyms = synonyms_for(&texts(&["walk backward 2 meters", "turn counterclockwise"]));
+        assert_eq!(synonyms.get("rearward"), Some("backward"));
+        assert_eq!(synonyms.get("anticlockwise"), Some("counterclockwise"));
+        assert_eq!(synonyms.get("backward"), None);
+        assert_eq!(synonyms.get("walk"), None);
+    }
+
+    #[test]
+    fn a_candidate_nobody_used_is_followed_one_step() {
+        // "cheerfully" has only "cheerful" in the thesaurus; "cheerful" has "cheery".
+        let synonyms = synonyms_for(&texts(&["walk forward, cheery"]));
+        assert_eq!(synonyms.get("cheerfully"), Some("cheery"));
+        let synonyms = synonyms_for(&texts(&["walk forward"]));
+        assert_eq!(synonyms.get("cheerfully"), None);
+    }
+
+    #[test]
+    fn every_thesaurus_row_is_well_formed() {
+        let entries = thesaurus();
+        assert!(entries.len() > 1000, "{} rows", entries.len());
+        let table = Synonyms::new(
+            entries
+                .iter()
+                .flat_map(|(w, c)| c.iter().map(move |c| (*w, *c))),
+        );
+        assert!(Synonyms::parse(&table.to_tsv()).is_ok());
+        assert!(entries.iter().all(|(_, c)| !c.is_empty()));
+    }
+}
