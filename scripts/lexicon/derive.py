@@ -279,6 +279,8 @@ def thesaurus(wordnet, vader, words, moods):
     for word, part, _, _ in moods:
         allowed.setdefault(word, set()).add("r" if part == "adv" else "a")
     adverbs_of = adverbs_by_adjective(wordnet)
+    dropped = {phrase(w) for _, cut, _ in WORD_GROUPS.values() for w in cut}
+    dropped |= {w for _, _, cut in SENTIMENT_CLASSES.values() for w in cut}
 
     def senses(pos, offset):
         return [(w, pos, offset) for w in wordnet.synset(pos, offset)[0]]
@@ -288,6 +290,10 @@ def thesaurus(wordnet, vader, words, moods):
         for lemma, offsets in wordnet.index[pos].items():
             word = phrase(lemma)
             found = rows.setdefault(word, [])
+            # A word the tables dropped by hand has another sense that dominates ("speed": "at
+            # full speed").
+            if word in dropped:
+                continue
             for offset in offsets[:THESAURUS_SENSES]:
                 found.extend(senses(pos, offset))
                 pointers = wordnet.synset(pos, offset)[1]

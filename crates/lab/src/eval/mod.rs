@@ -244,6 +244,7 @@ pub fn evaluate(
         mmod_samples: options.mmod_samples,
         diversity_pairs: options.diversity_pairs,
         batch: options.batch,
+        synonyms: bundle.synonyms.len(),
         sampling: format!(
             "motions: {}; captions: greedy",
             describe_sampling(&options.sampling)

@@ -37,6 +37,8 @@ pub struct Settings {
     pub diversity_pairs: usize,
     pub batch: usize,
     pub sampling: String,
+    /// Entries of the bundle's synonyms.tsv that text prompts were read with (0: as written).
+    pub synonyms: usize,
     pub seconds: f64,
 }
 
@@ -280,6 +282,14 @@ impl EvalReport {
                 cell(self.classifier.train_accuracy, 1)
             ),
             format!("sampling: {}", s.sampling),
+            format!(
+                "text prompts: {}",
+                if s.synonyms == 0 {
+                    "as written (no synonyms)".to_owned()
+                } else {
+                    format!("read with the bundle's {} synonyms", s.synonyms)
+                }
+            ),
             format!(
                 "text-to-robot direction adherence by phrasing (span-aligned / free timing): \
                  seen phrasings {} prompts, {} / {} %; test-only phrasings {} prompts, {} / {} %",
