@@ -252,6 +252,13 @@ fn held_out_words_the_model_never_read_are_read_as_synonyms() {
         s["end_pose"]["x"].as_f64().unwrap() < -0.3
     });
     assert!(n >= 6, "\"rearward\" went backward in {n} of 8 samples");
+    // "side-step" (test-only) is read in the training texts' spelling, "sidestep".
+    let left = robot_samples("side-step to the left", "41");
+    let n = passing(&left, |s| s["end_pose"]["y"].as_f64().unwrap() > 0.3);
+    assert!(
+        n >= 6,
+        "\"side-step to the left\" went left in {n} of 8 samples"
+    );
     for (text, seed) in [
         ("cheerfully walk forward", "32"),
         ("merrily walk forward", "33"),

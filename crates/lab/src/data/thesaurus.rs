@@ -2,7 +2,8 @@
 //! `data/lexicon/thesaurus.tsv` (WordNet 3.0 synonyms, similar adjectives and derived adverbs of
 //! the lexicon's words, and VADER's strongly negative words; `scripts/lexicon/derive.py`) and
 //! the texts a model was trained on: every word or phrase of the thesaurus that the texts never
-//! use gets the first of its candidates that they do use.
+//! use gets the first of its candidates that they do use, and a compound the texts write closed
+//! or hyphenated is read in their spelling.
 
 use std::collections::{HashMap, HashSet};
 
@@ -44,12 +45,38 @@ pub fn synonyms_for(texts: &[String]) -> Synonyms {
             .copied()
             .find(|c| *c != word && known.contains(*c))
     };
+    let spellings = spelling_variants(&known);
     Synonyms::new(
         entries
             .iter()
             .filter(|(word, _)| !known.contains(*word))
-            .filter_map(|(word, _)| Some((*word, choice(word)?))),
+            .filter_map(|(word, _)| Some((*word, choice(word)?)))
+            .chain(spellings.iter().map(|(w, r)| (w.as_str(), r.as_str()))),
     )
+}
+
+/// Hyphenated and closed spellings of one compound: "side-step" for a corpus that writes
+/// "sidestep" (both halves being words of it), "counterclockwise" for one that writes
+/// "counter-clockwise".
+fn spelling_variants(known: &HashSet<String>) -> Vec<(String, String)> {
+    let words: Vec<&String> = known.iter().filter(|w| !w.contains(' ')).collect();
+    let mut variants = Vec::new();
+    for word in words {
+        if word.contains('-') {
+            variants.push((word.replace('-', ""), word.clone()));
+            continue;
+        }
+        let splits = word.char_indices().map(|(i, _)| i).filter(|&i| i >= 2);
+        for i in splits.filter(|&i| word.len() - i >= 2) {
+            let (left, right) = word.split_at(i);
+            if known.contains(left) && known.contains(right) {
+                variants.push((format!("{left}-{right}"), word.clone()));
+            }
+        }
+    }
+    variants.retain(|(variant, _)| !known.contains(variant));
+    variants.sort();
+    variants
 }
 
 #[cfg(test)]
@@ -76,6 +103,17 @@ mod tests {
         assert_eq!(synonyms.get("cheerfully"), Some("cheery"));
         let synonyms = synonyms_for(&texts(&["walk forward"]));
         assert_eq!(synonyms.get("cheerfully"), None);
+    }
+
+    #[test]
+    fn compounds_are_read_in_the_corpus_spelling() {
+        let synonyms = synonyms_for(&texts(&[
+            "sidestep to the side, then step back",
+            "turn counter-clockwise",
+        ]));
+        assert_eq!(synonyms.get("side-step"), Some("sidestep"));
+        assert_eq!(synonyms.get("counterclockwise"), Some("counter-clockwise"));
+        assert_eq!(synonyms.get("sidestep"), None);
     }
 
     #[test]
