@@ -214,6 +214,43 @@ async fn goal_streams_and_clamps_to_the_requested_limits() {
 }
 
 #[tokio::test]
+async fn replaced_words_are_reported_in_the_stats() {
+    let dir = tempfile::tempdir().unwrap();
+    for entry in std::fs::read_dir(common::tiny_bundle()).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), dir.path().join(entry.file_name())).unwrap();
+    }
+    std::fs::write(dir.path().join("synonyms.tsv"), "rearward\tbackward\n").unwrap();
+    let server = Server::start_with(dir.path(), &[]);
+    let mut client = connect(&server).await;
+    let request = |text: &str| pb::GenerateRobotMotionRequest {
+        text: text.into(),
+        gait: pb::Gait::Unspecified as i32,
+        options: options(3, 12),
+    };
+    let read = client
+        .generate_robot_motion(request("Walk rearward"))
+        .await
+        .unwrap()
+        .into_inner();
+    let stats = read.stats.unwrap();
+    assert_eq!(
+        stats.replaced_words,
+        [pb::ReplacedWord {
+            word: "rearward".into(),
+            read_as: "backward".into()
+        }]
+    );
+    let plain = client
+        .generate_robot_motion(request("Walk backward"))
+        .await
+        .unwrap()
+        .into_inner();
+    assert!(plain.stats.unwrap().replaced_words.is_empty());
+    assert_eq!(read.samples[0].tokens, plain.samples[0].tokens);
+}
+
+#[tokio::test]
 async fn unary_calls_cover_every_task() {
     let server = Server::start(&[]);
     let mut client = connect(&server).await;
