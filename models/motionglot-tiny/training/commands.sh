@@ -27,8 +27,26 @@ motionglot train gpt --data data --human-vqvae ckpt/vq-human --robot-vqvae ckpt/
   --n-head 6 --n-positions 256 --text-vocab 1024 --goal-init fixed-grid --val-every 1000 \
   --val-per-task 32 --checkpoint-every 250 --seed 1234 --resume > logs/gpt.json 2> logs/gpt-steps-750-12000.log
 
-motionglot train export --checkpoint ckpt/gpt --out models/motionglot-tiny
-# Added after training (2026-12-20): synonyms.tsv, the thesaurus words that no training text
-# uses, each read as one that does (`train export --data data` writes it in one go).
-motionglot train synonyms --bundle models/motionglot-tiny --data data
+motionglot train export --checkpoint ckpt/gpt --out models/motionglot-tiny   # v2
+
+# Leg 2 (2026-12-20, v2.1): from the committed v2 bundle. The checkpoint directory is rebuilt
+# from it (the AdamW moments were not committed, so they restart with a 20-step re-warm-up), and
+# the horizon grows to 22,000 steps (learning rate 4.9e-4 at step 12,000, 1e-4 at the end).
+mkdir -p leg2/gpt leg2/vq-human leg2/vq-robot
+cp models/motionglot-tiny/{config.json,tokenizer.json,gpt2.safetensors,vqvae_human.safetensors,vqvae_robot.safetensors} leg2/gpt/
+cp models/motionglot-tiny/training/gpt-state.json leg2/gpt/train_state.json   # v2's (step 12,000)
+cp models/motionglot-tiny/vqvae_human.safetensors leg2/vq-human/vqvae.safetensors
+cp models/motionglot-tiny/training/vq-human-state.json leg2/vq-human/state.json
+cp models/motionglot-tiny/vqvae_robot.safetensors leg2/vq-robot/vqvae.safetensors
+cp models/motionglot-tiny/training/vq-robot-state.json leg2/vq-robot/state.json
+motionglot train gpt --data data --human-vqvae leg2/vq-human --robot-vqvae leg2/vq-robot \
+  --out leg2/gpt --steps 22000 --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 \
+  --n-head 6 --n-positions 256 --text-vocab 1024 --goal-init fixed-grid --val-every 1000 \
+  --val-per-task 32 --checkpoint-every 250 --seed 1234 --resume > logs/gpt.json 2> logs/gpt-steps-12000-22000.log
+# Also writes synonyms.tsv: the thesaurus words that no training text uses, each read as one
+# that does (`train synonyms --bundle B --data data` does that alone).
+motionglot train export --checkpoint leg2/gpt --out models/motionglot-tiny --data data
 motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
