@@ -215,12 +215,7 @@ async fn goal_streams_and_clamps_to_the_requested_limits() {
 
 #[tokio::test]
 async fn replaced_words_are_reported_in_the_stats() {
-    let dir = tempfile::tempdir().unwrap();
-    for entry in std::fs::read_dir(common::tiny_bundle()).unwrap() {
-        let entry = entry.unwrap();
-        std::fs::copy(entry.path(), dir.path().join(entry.file_name())).unwrap();
-    }
-    std::fs::write(dir.path().join("synonyms.tsv"), "rearward\tbackward\n").unwrap();
+    let dir = common::tiny_bundle_with_synonyms("rearward\tbackward\n");
     let server = Server::start_with(dir.path(), &[]);
     let mut client = connect(&server).await;
     let request = |text: &str| pb::GenerateRobotMotionRequest {

@@ -525,16 +525,7 @@ async fn results_do_not_depend_on_batching() {
 
 #[tokio::test]
 async fn words_the_model_never_read_are_read_as_their_synonyms() {
-    let dir = tempfile::tempdir().unwrap();
-    for entry in std::fs::read_dir(common::tiny_bundle()).unwrap() {
-        let entry = entry.unwrap();
-        std::fs::copy(entry.path(), dir.path().join(entry.file_name())).unwrap();
-    }
-    std::fs::write(
-        dir.path().join("synonyms.tsv"),
-        "rearward\tbackward\nmove back\tretreat\n",
-    )
-    .unwrap();
+    let dir = common::tiny_bundle_with_synonyms("rearward\tbackward\nmove back\tretreat\n");
     let server = Server::start_with(dir.path(), &[]);
     let body = |text: &str| json!({"text": text, "options": {"seed": 7, "max_tokens": 20}});
     let (status, rewritten) = server

@@ -35,6 +35,17 @@ pub fn small_bundle() -> PathBuf {
     preset_bundle("small", &DIR)
 }
 
+/// A copy of the tiny bundle with `synonyms.tsv` added (`word<TAB>replacement` lines).
+pub fn tiny_bundle_with_synonyms(synonyms: &str) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    for entry in std::fs::read_dir(tiny_bundle()).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), dir.path().join(entry.file_name())).unwrap();
+    }
+    std::fs::write(dir.path().join("synonyms.tsv"), synonyms).unwrap();
+    dir
+}
+
 pub struct Server {
     child: Child,
     pub base: String,
