@@ -367,14 +367,17 @@ fn run<T: TaskOutput, W: From<T> + serde::Serialize>(
     args: &GenerateArgs,
 ) -> anyhow::Result<(serde_json::Value, serde_json::Value)> {
     let report = run_generation(bundle, request, args.include_features)?;
-    let replaced: Vec<serde_json::Value> = report
+    let replaced: Vec<wire::ReplacedWord> = report
         .stats
         .replaced_words
         .iter()
-        .map(|r| json!({ "word": r.word, "read_as": r.read_as }))
+        .map(wire::ReplacedWord::from)
         .collect();
     let samples: Vec<W> = report.samples.into_iter().map(W::from).collect();
-    Ok((serde_json::to_value(samples)?, replaced.into()))
+    Ok((
+        serde_json::to_value(samples)?,
+        serde_json::to_value(replaced)?,
+    ))
 }
 
 fn goal(args: &GenerateArgs) -> anyhow::Result<Goal> {

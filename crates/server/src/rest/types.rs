@@ -8,6 +8,7 @@ use utoipa::ToSchema;
 use motionglot_core::engine::batcher::Report;
 use motionglot_core::engine::output;
 use motionglot_core::engine::stepper;
+use motionglot_core::model::synonyms::Replacement;
 use motionglot_core::model::template;
 use motionglot_core::motion::robot;
 
@@ -359,6 +360,15 @@ pub struct ReplacedWord {
     pub read_as: String,
 }
 
+impl From<&Replacement> for ReplacedWord {
+    fn from(r: &Replacement) -> Self {
+        ReplacedWord {
+            word: r.word.clone(),
+            read_as: r.read_as.clone(),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct RequestStats {
     pub prompt_tokens: usize,
@@ -380,14 +390,7 @@ impl<T> From<&Report<T>> for RequestStats {
         RequestStats {
             prompt_tokens: s.prompt_tokens,
             prompt_truncated: s.prompt_truncated,
-            replaced_words: s
-                .replaced_words
-                .iter()
-                .map(|r| ReplacedWord {
-                    word: r.word.clone(),
-                    read_as: r.read_as.clone(),
-                })
-                .collect(),
+            replaced_words: s.replaced_words.iter().map(ReplacedWord::from).collect(),
             generated_tokens: s.generated_tokens,
             queue_ms: s.queue_ms,
             inference_ms: s.inference_ms,
