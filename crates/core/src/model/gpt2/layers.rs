@@ -92,6 +92,31 @@ impl Conv1D {
     }
 }
 
+impl Conv1D {
+    /// [`Conv1D::forward_then`] on plain rows (`d_in` wide each): the int8 product reads and
+    /// writes them directly, other weights go through a tensor.
+    pub(super) fn forward_rows(
+        &self,
+        xs: &[f32],
+        d_in: usize,
+        activation: Activation,
+    ) -> candle_core::Result<Vec<f32>> {
+        if let DenseWeight::Int8(q, bias) = &self.weight {
+            return Ok(q.product(xs, Some(bias), activation));
+        }
+        let x = Tensor::from_slice(xs, (xs.len() / d_in, d_in), &candle_core::Device::Cpu)?;
+        self.forward_then(&x, activation)?.flatten_all()?.to_vec1()
+    }
+
+    /// Bytes of int8 weights, or None when the product does not run on the int8 kernels.
+    pub(super) fn int8_bytes(&self) -> Option<usize> {
+        match &self.weight {
+            DenseWeight::Int8(q, _) => Some(q.bytes()),
+            _ => None,
+        }
+    }
+}
+
 impl Module for Conv1D {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let y = match &self.weight {
@@ -120,6 +145,16 @@ pub(super) struct Block {
 }
 
 impl Block {
+    fn layers(&self) -> [&Conv1D; 4] {
+        [&self.c_attn, &self.attn_proj, &self.c_fc, &self.mlp_proj]
+    }
+
+    /// Bytes of the block's weights when every product runs on the int8 kernels (so on plain
+    /// rows, with no candle op).
+    pub(super) fn int8_bytes(&self) -> Option<usize> {
+        self.layers().iter().map(|l| l.int8_bytes()).sum()
+    }
+
     pub(super) fn quantized(&self, format: GgmlDType) -> candle_core::Result<Self> {
         Ok(Self {
             ln_1: self.ln_1.clone(),

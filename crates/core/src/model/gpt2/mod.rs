@@ -18,8 +18,9 @@ mod head;
 mod int8;
 mod layers;
 mod parallel;
+mod rows;
 
-use candle_core::{DType, Device, Module, Tensor};
+use candle_core::{DType, Device, Tensor};
 use candle_nn::{LayerNorm, VarBuilder};
 use serde::{Deserialize, Serialize};
 
@@ -298,10 +299,73 @@ impl Gpt2 {
         batch: &mut [SequenceStep<'_>],
         outputs: Outputs,
     ) -> Result<Tensor, GptError> {
+        let parts = self.parts_for(batch);
+        self.forward_in_parts(batch, outputs, parts)
+    }
+
+    /// [`Gpt2::forward`] with the batch cut into `parts` runs of sequences, each on its own
+    /// thread (1: every operation shares its own work out instead). Each sequence's rows go
+    /// through the same arithmetic either way, so the results are the same.
+    fn forward_in_parts(
+        &self,
+        batch: &mut [SequenceStep<'_>],
+        outputs: Outputs,
+        parts: usize,
+    ) -> Result<Tensor, GptError> {
         self.validate_batch(batch)?;
+        let hidden = if parts < 2 {
+            self.forward_rows(batch, outputs)?
+        } else {
+            let runs: Vec<std::sync::Mutex<&mut [SequenceStep<'_>]>> =
+                split_by_tokens(batch, parts)
+                    .into_iter()
+                    .map(std::sync::Mutex::new)
+                    .collect();
+            let results: Vec<_> = runs.iter().map(|_| std::sync::Mutex::new(None)).collect();
+            parallel::for_each_part(runs.len(), |part| {
+                let mut run = runs[part].lock().unwrap_or_else(|e| e.into_inner());
+                let result = self.forward_rows(&mut run, outputs);
+                *results[part].lock().unwrap_or_else(|e| e.into_inner()) = Some(result);
+            });
+            let mut hidden = Vec::new();
+            for result in results {
+                let result = result.into_inner().unwrap_or_else(|e| e.into_inner());
+                hidden.extend(result.expect("every part runs")?);
+            }
+            hidden
+        };
+        let rows = hidden.len() / self.config.n_embd;
+        Ok(Tensor::from_vec(
+            hidden,
+            (rows, self.config.n_embd),
+            &self.device,
+        )?)
+    }
+
+    /// How many threads a forward call of `batch` should run whole parts of the batch on.
+    /// Splitting the batch lets each thread run every layer without meeting the others, but
+    /// makes both read every weight: it pays while the weights stay in the caches (a small
+    /// model), and only on the int8 kernels, which need no candle op (the pool is busy).
+    fn parts_for(&self, batch: &[SequenceStep<'_>]) -> usize {
+        let int8_bytes: Option<usize> = self.blocks.iter().map(Block::int8_bytes).sum();
+        match int8_bytes {
+            Some(bytes) if bytes <= SPLIT_BATCH_MAX_WEIGHT_BYTES => {
+                parallel::threads().min(batch.len())
+            }
+            _ => 1,
+        }
+    }
+
+    /// The forward pass on plain rows: hidden states `[rows, n_embd]` after the final layer norm.
+    fn forward_rows(
+        &self,
+        batch: &mut [SequenceStep<'_>],
+        outputs: Outputs,
+    ) -> Result<Vec<f32>, GptError> {
+        let c = self.config.n_embd;
         let mut hidden = self.embed(batch)?;
         for (layer, block) in self.blocks.iter().enumerate() {
-            hidden = self.block_forward(block, layer, &hidden, batch)?;
+            self.block_forward(block, layer, &mut hidden, batch)?;
         }
         for step in batch.iter_mut() {
             step.cache.advance(step.tokens.len());
@@ -309,17 +373,16 @@ impl Gpt2 {
         let hidden = match outputs {
             Outputs::AllPositions => hidden,
             Outputs::LastPerSequence => {
-                let mut last = Vec::with_capacity(batch.len());
-                let mut end = 0u32;
+                let mut last = Vec::with_capacity(batch.len() * c);
+                let mut end = 0;
                 for step in batch.iter() {
-                    end += step.tokens.len() as u32;
-                    last.push(end - 1);
+                    end += step.tokens.len();
+                    last.extend_from_slice(&hidden[(end - 1) * c..end * c]);
                 }
-                let index = Tensor::new(last, &self.device)?;
-                hidden.index_select(&index, 0)?
+                last
             }
         };
-        Ok(self.ln_f.forward(&hidden)?)
+        Ok(rows::layer_norm(&self.ln_f, &hidden)?)
     }
 
     /// Full-vocabulary logits `[rows, vocab]` for hidden states `[rows, n_embd]`.
@@ -358,36 +421,91 @@ impl Gpt2 {
         Ok(())
     }
 
-    fn embed(&self, batch: &[SequenceStep<'_>]) -> candle_core::Result<Tensor> {
-        let mut tokens = Vec::new();
-        let mut positions = Vec::new();
-        for step in batch {
-            tokens.extend_from_slice(step.tokens);
-            let start = step.cache.len() as u32;
-            positions.extend(start..start + step.tokens.len() as u32);
-        }
-        let tokens = Tensor::new(tokens, &self.device)?;
-        let positions = Tensor::new(positions, &self.device)?;
-        self.wte
-            .index_select(&tokens, 0)?
-            .add(&self.wpe.index_select(&positions, 0)?)
+    /// Token plus position embeddings of every new token, `[rows, n_embd]`.
+    fn embed(&self, batch: &[SequenceStep<'_>]) -> candle_core::Result<Vec<f32>> {
+        let c = self.config.n_embd;
+        rows::with_f32_contents(&self.wte, |wte| {
+            rows::with_f32_contents(&self.wpe, |wpe| {
+                let mut hidden =
+                    Vec::with_capacity(c * batch.iter().map(|s| s.tokens.len()).sum::<usize>());
+                for step in batch {
+                    for (i, &token) in step.tokens.iter().enumerate() {
+                        let position = step.cache.len() + i;
+                        let token = &wte[token as usize * c..][..c];
+                        let position = &wpe[position * c..][..c];
+                        hidden.extend(token.iter().zip(position).map(|(t, p)| t + p));
+                    }
+                }
+                hidden
+            })
+        })?
     }
 
+    /// One block on the rows of `hidden`, in place.
     fn block_forward(
         &self,
         block: &Block,
         layer: usize,
-        hidden: &Tensor,
+        hidden: &mut [f32],
         batch: &mut [SequenceStep<'_>],
-    ) -> candle_core::Result<Tensor> {
-        let qkv = block.c_attn.forward(&block.ln_1.forward(hidden)?)?;
-        let attended = attend_new_tokens(&self.config, &qkv, layer, batch, &self.device)?;
-        let hidden = (hidden + block.attn_proj.forward(&attended)?)?;
-        let inner = block
-            .c_fc
-            .forward_then(&block.ln_2.forward(&hidden)?, Activation::Gelu)?;
-        hidden + block.mlp_proj.forward(&inner)?
+    ) -> candle_core::Result<()> {
+        let c = self.config.n_embd;
+        let normed = rows::layer_norm(&block.ln_1, hidden)?;
+        let qkv = block
+            .c_attn
+            .forward_rows(&normed, c, Activation::Identity)?;
+        let attended = attend_new_tokens(&self.config, &qkv, layer, batch);
+        rows::add_into(
+            hidden,
+            &block
+                .attn_proj
+                .forward_rows(&attended, c, Activation::Identity)?,
+        );
+        let normed = rows::layer_norm(&block.ln_2, hidden)?;
+        let inner = block.c_fc.forward_rows(&normed, c, Activation::Gelu)?;
+        let out =
+            block
+                .mlp_proj
+                .forward_rows(&inner, self.config.inner_dim(), Activation::Identity)?;
+        rows::add_into(hidden, &out);
+        Ok(())
     }
+}
+
+/// Largest int8 weights (all layers) for which a batch is split over the threads: both threads
+/// then read every weight, which pays while they stay in the caches (the shipped model's 1.8 MB
+/// does, GPT-2 small's 90 MB does not).
+const SPLIT_BATCH_MAX_WEIGHT_BYTES: usize = 16 << 20;
+
+/// `batch` cut into at most `parts` runs of consecutive sequences with about as many new
+/// tokens each (every run non-empty).
+fn split_by_tokens<'b, 'a>(
+    batch: &'b mut [SequenceStep<'a>],
+    parts: usize,
+) -> Vec<&'b mut [SequenceStep<'a>]> {
+    let total: usize = batch.iter().map(|s| s.tokens.len()).sum();
+    let mut runs = Vec::with_capacity(parts);
+    let mut rest = batch;
+    let mut done = 0;
+    for part in 1..parts {
+        // The run ends where the tokens so far first reach this part's share.
+        let target = total * part / parts;
+        let mut seen = done;
+        let mut len = 0;
+        while len < rest.len() - 1 && (len == 0 || seen < target) {
+            seen += rest[len].tokens.len();
+            len += 1;
+        }
+        if len == 0 || len >= rest.len() {
+            break;
+        }
+        let (run, tail) = rest.split_at_mut(len);
+        runs.push(run);
+        rest = tail;
+        done = seen;
+    }
+    runs.push(rest);
+    runs
 }
 
 /// How closely a model's logits follow a reference's on the same prompts: every position of
@@ -484,6 +602,70 @@ mod tests {
         assert!(a.max_error <= 0.05 * a.max_logit, "{a:?}");
         assert_eq!(a.clear_disagreements, 0, "{a:?}");
         assert!(a.top1 >= 0.8, "{a:?}");
+    }
+
+    #[test]
+    fn a_batch_split_over_threads_gives_the_hidden_states_of_a_whole_one() {
+        let Some((model, io)) = tiny() else { return };
+        let q8 = model.quantized(GgmlDType::Q8_0).unwrap();
+        let prompts = [
+            ids(&io, "seq0_ids"),
+            ids(&io, "seq1_ids"),
+            ids(&io, "seq0_ids")[..3].to_vec(),
+        ];
+        for outputs in [Outputs::AllPositions, Outputs::LastPerSequence] {
+            let hidden = |parts: usize| {
+                let mut caches: Vec<KvCache> = prompts.iter().map(|_| q8.new_cache()).collect();
+                let mut batch: Vec<SequenceStep> = caches
+                    .iter_mut()
+                    .zip(&prompts)
+                    .map(|(cache, tokens)| SequenceStep { cache, tokens })
+                    .collect();
+                let first = q8.forward_in_parts(&mut batch, outputs, parts).unwrap();
+                // A decode step on top of the prefill, with the caches the parts filled.
+                for step in batch.iter_mut() {
+                    step.tokens = &[7];
+                }
+                let next = q8.forward_in_parts(&mut batch, outputs, parts).unwrap();
+                [first, next].map(|h| h.flatten_all().unwrap().to_vec1::<f32>().unwrap())
+            };
+            let whole = hidden(1);
+            for parts in [2, 3] {
+                assert_eq!(hidden(parts), whole, "{parts} parts, {outputs:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn batches_split_into_runs_of_about_equal_tokens() {
+        let mut caches: Vec<KvCache> = (0..5).map(|_| KvCache::new(1)).collect();
+        let lengths = [30, 1, 1, 1, 1];
+        let tokens: Vec<Vec<u32>> = lengths.iter().map(|&n| vec![0; n]).collect();
+        let mut batch: Vec<SequenceStep> = caches
+            .iter_mut()
+            .zip(&tokens)
+            .map(|(cache, tokens)| SequenceStep { cache, tokens })
+            .collect();
+        let runs: Vec<usize> = split_by_tokens(&mut batch, 2)
+            .iter()
+            .map(|r| r.len())
+            .collect();
+        assert_eq!(runs, [1, 4]);
+        let runs: Vec<usize> = split_by_tokens(&mut batch[1..], 2)
+            .iter()
+            .map(|r| r.len())
+            .collect();
+        assert_eq!(runs, [2, 2]);
+        let runs: Vec<usize> = split_by_tokens(&mut batch[..1], 2)
+            .iter()
+            .map(|r| r.len())
+            .collect();
+        assert_eq!(runs, [1]);
+        let runs: Vec<usize> = split_by_tokens(&mut batch[1..], 3)
+            .iter()
+            .map(|r| r.len())
+            .collect();
+        assert_eq!(runs, [1, 1, 2]);
     }
 
     #[test]

@@ -5,8 +5,6 @@ mod kernels;
 
 use std::cell::RefCell;
 
-use candle_core::{Device, Tensor};
-
 use super::parallel::for_each_row;
 use super::Config;
 
@@ -88,20 +86,18 @@ pub struct SequenceStep<'a> {
 }
 
 /// Attention of every sequence's new tokens over its cached and new keys, after appending the
-/// new keys and values to the caches of layer `layer` (`qkv` is `[new tokens, 3 * n_embd]`).
-/// The arithmetic is tiny next to the dense layers (one query row per decoding sequence), so
-/// it runs on plain slices: as candle ops it would be ~20 small tensor ops per sequence and
-/// layer, whose overhead dominated large batches.
+/// new keys and values to the caches of layer `layer` (`qkv` is `[new tokens, 3 * n_embd]`);
+/// returns `[new tokens, n_embd]`. The arithmetic is tiny next to the dense layers (one query
+/// row per decoding sequence), so it runs on plain slices: as candle ops it would be ~20 small
+/// tensor ops per sequence and layer, whose overhead dominated large batches.
 pub(super) fn attend_new_tokens(
     cfg: &Config,
-    qkv: &Tensor,
+    qkv: &[f32],
     layer: usize,
     batch: &mut [SequenceStep<'_>],
-    device: &Device,
-) -> candle_core::Result<Tensor> {
+) -> Vec<f32> {
     let c = cfg.n_embd;
-    let rows = qkv.dim(0)?;
-    let qkv = qkv.flatten_all()?.to_vec1::<f32>()?;
+    let rows = qkv.len() / (3 * c);
     let shape = AttentionShape::of(cfg);
     // Appending is cheap and mutates the caches; the attention itself then reads them only,
     // one independent row at a time, on every thread.
@@ -129,7 +125,7 @@ pub(super) fn attend_new_tokens(
         let query = &qkv[r * 3 * c..r * 3 * c + c];
         attend(&shape, query, caches[s], visible, out);
     });
-    Tensor::from_vec(out, (rows, c), device)
+    out
 }
 
 #[derive(Debug, Clone, Copy)]

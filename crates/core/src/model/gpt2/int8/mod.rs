@@ -15,9 +15,11 @@ mod scalar;
 
 use std::mem::MaybeUninit;
 
-use candle_core::{CpuStorage, Device, Storage, Tensor};
+use candle_core::{Device, Tensor};
 
 use super::gelu::gelu_in_place;
+use super::parallel;
+use super::rows::with_f32_contents;
 
 /// Values per quantization block (ggml q8_0).
 pub(super) const BLOCK: usize = 32;
@@ -218,6 +220,11 @@ impl Q8Matrix {
         with_f32_contents(rows, |values| Self::quantize(values, outputs, depth))
     }
 
+    /// Bytes of packed weights and scales.
+    pub(super) fn bytes(&self) -> usize {
+        self.weights.len() + 2 * self.scales.len()
+    }
+
     pub(super) fn depth(&self) -> usize {
         self.blocks * BLOCK
     }
@@ -248,7 +255,20 @@ impl Q8Matrix {
         if depth != self.depth() {
             candle_core::bail!("q8 matmul: input width {depth}, weights {}", self.depth());
         }
-        let activations = with_f32_contents(x, |xs| Q8Rows::quantize(xs, rows, self.blocks))?;
+        let out = with_f32_contents(x, |xs| self.product(xs, bias, activation))?;
+        Tensor::from_vec(out, (rows, self.outputs), &Device::Cpu)
+    }
+
+    /// `xs @ self^T + bias`, then `activation`, for the rows of `xs` (`depth` wide each);
+    /// returns them `outputs` wide.
+    pub(super) fn product(
+        &self,
+        xs: &[f32],
+        bias: Option<&[f32]>,
+        activation: Activation,
+    ) -> Vec<f32> {
+        let rows = xs.len() / self.depth();
+        let activations = Q8Rows::quantize(xs, rows, self.blocks);
         // Not zeroed first: the product writes every element (a 32 x 51694 head output is
         // 6.6 MB of memset per step otherwise).
         let len = rows * self.outputs;
@@ -257,7 +277,7 @@ impl Q8Matrix {
         self.matmul(&activations, bias, activation, Isa::detect(), spare);
         // SAFETY: `matmul` has written all `len` elements.
         unsafe { out.set_len(len) };
-        Tensor::from_vec(out, (rows, self.outputs), &Device::Cpu)
+        out
     }
 
     /// Writes `activations @ self^T (+ bias)` through `activation` into every element of `out`
@@ -289,7 +309,7 @@ impl Q8Matrix {
             }
         };
         // One thread for a product too small to be worth waking the others.
-        if activations.rows * self.outputs * self.blocks < 1 << 14 {
+        if activations.rows * self.outputs * self.blocks < 1 << 14 || !parallel::may_fan_out() {
             run(0..self.panels());
         } else {
             candle_core::utils::barrier_pool().execute_chunked(self.panels(), run);
@@ -403,20 +423,6 @@ impl Q8Rows {
     fn offset(&self, row: usize, block: usize) -> i32 {
         self.offsets[row * self.blocks + block]
     }
-}
-
-/// Calls `f` with the values of `x` in row-major order, without a copy when `x` is a contiguous
-/// f32 CPU tensor.
-fn with_f32_contents<R>(x: &Tensor, f: impl FnOnce(&[f32]) -> R) -> candle_core::Result<R> {
-    let x = x.to_dtype(candle_core::DType::F32)?.contiguous()?;
-    let (storage, layout) = x.storage_and_layout();
-    if let (Storage::Cpu(CpuStorage::F32(data)), Some((start, end))) =
-        (&*storage, layout.contiguous_offsets())
-    {
-        return Ok(f(&data[start..end]));
-    }
-    drop(storage);
-    Ok(f(&x.flatten_all()?.to_vec1::<f32>()?))
 }
 
 #[cfg(test)]
