@@ -149,8 +149,9 @@ mod x86 {
         _mm512_mask_storeu_ps(o, mask, _mm512_add_ps(sum, _mm512_maskz_loadu_ps(mask, o)));
     }
 
-    /// Two registers of 8 outputs, two independent sums each (rows i mod 2); outputs beyond
-    /// whole registers go through the portable loop.
+    /// Both registers of 8 outputs at once, four independent sums each (rows i mod 4), so that
+    /// eight multiply-adds are in flight rather than waiting on each other's latency; outputs
+    /// beyond whole registers go through the portable loop.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn weighted_rows_avx2(
         scalars: &[f32],
@@ -158,30 +159,39 @@ mod x86 {
         stride: usize,
         out: &mut [f32],
     ) {
-        let halves = out.len() / 8;
+        const CHAINS: usize = 4;
         let base = rows.as_ptr();
-        for half in 0..halves {
-            let column = base.add(half * 8);
-            let mut acc = [_mm256_setzero_ps(); 2];
+        let done = if out.len() == 16 {
+            let mut acc = [[_mm256_setzero_ps(); 2]; CHAINS];
             let mut i = 0;
-            while i + 2 <= scalars.len() {
+            while i + CHAINS <= scalars.len() {
                 for (k, a) in acc.iter_mut().enumerate() {
-                    let row = _mm256_loadu_ps(column.add((i + k) * stride));
-                    *a = _mm256_fmadd_ps(_mm256_set1_ps(scalars[i + k]), row, *a);
+                    let row = base.add((i + k) * stride);
+                    let s = _mm256_set1_ps(scalars[i + k]);
+                    a[0] = _mm256_fmadd_ps(s, _mm256_loadu_ps(row), a[0]);
+                    a[1] = _mm256_fmadd_ps(s, _mm256_loadu_ps(row.add(8)), a[1]);
                 }
-                i += 2;
+                i += CHAINS;
             }
-            if i < scalars.len() {
-                let row = _mm256_loadu_ps(column.add(i * stride));
-                acc[0] = _mm256_fmadd_ps(_mm256_set1_ps(scalars[i]), row, acc[0]);
+            for (k, &scalar) in scalars[i..].iter().enumerate() {
+                let row = base.add((i + k) * stride);
+                let s = _mm256_set1_ps(scalar);
+                acc[k][0] = _mm256_fmadd_ps(s, _mm256_loadu_ps(row), acc[k][0]);
+                acc[k][1] = _mm256_fmadd_ps(s, _mm256_loadu_ps(row.add(8)), acc[k][1]);
             }
-            let o = out.as_mut_ptr().add(half * 8);
-            _mm256_storeu_ps(
-                o,
-                _mm256_add_ps(_mm256_add_ps(acc[0], acc[1]), _mm256_loadu_ps(o)),
-            );
-        }
-        let done = halves * 8;
+            let o = out.as_mut_ptr();
+            for half in 0..2 {
+                let sum = _mm256_add_ps(
+                    _mm256_add_ps(acc[0][half], acc[1][half]),
+                    _mm256_add_ps(acc[2][half], acc[3][half]),
+                );
+                let at = o.add(half * 8);
+                _mm256_storeu_ps(at, _mm256_add_ps(sum, _mm256_loadu_ps(at)));
+            }
+            16
+        } else {
+            0
+        };
         super::weighted_rows_portable(scalars, &rows[done..], stride, &mut out[done..]);
     }
 }
