@@ -75,8 +75,20 @@ pub struct VqArgs {
     #[arg(long, default_value_t = 1234)]
     seed: u64,
     /// Continue from the checkpoint in --out (if there is one) up to --steps.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "init_from")]
     resume: bool,
+    /// Start from the weights of this checkpoint directory (or bundle-style directory with a
+    /// vqvae.safetensors), with a schedule of its own: a fine-tune.
+    #[arg(long)]
+    init_from: Option<PathBuf>,
+    /// Train the decoder alone (with --init-from): every motion keeps its codes, so a GPT
+    /// trained on them stays valid.
+    #[arg(long, requires = "init_from")]
+    decoder_only: bool,
+    /// Weight of a term on the heading the decoded motion drifts to (the running sum of the
+    /// root's yaw-velocity error; human only, 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    heading_weight: f64,
     /// Codebook size (default: 256 human, 128 robot).
     #[arg(long)]
     nb_code: Option<usize>,
@@ -242,6 +254,8 @@ fn train_vq(args: VqArgs) -> anyhow::Result<()> {
         batch: args.batch,
         window: args.window,
         arm_weight: args.arm_weight,
+        heading_weight: args.heading_weight,
+        decoder_only: args.decoder_only,
         lr: args.lr,
         warmup: args.warmup,
         seed: args.seed,
@@ -251,7 +265,12 @@ fn train_vq(args: VqArgs) -> anyhow::Result<()> {
         quiet: args.quiet,
         ..Default::default()
     };
-    let report = vqvae::train_vqvae(&cfg, &train, &val, &opts, &args.out, args.resume)?;
+    let start = match (&args.init_from, args.resume) {
+        (Some(dir), _) => vqvae::VqStart::From(dir),
+        (None, true) => vqvae::VqStart::Resume,
+        (None, false) => vqvae::VqStart::Fresh,
+    };
+    let report = vqvae::train_vqvae(&cfg, &train, &val, &opts, &args.out, start)?;
     print_json(&report)
 }
 

@@ -190,6 +190,11 @@ pub struct HumanReport {
     pub accuracy: Option<f64>,
     /// The same on the prompts' real motions.
     pub real_accuracy: Option<f64>,
+    /// The same on the real motions after a round trip through the human VQ-VAE (what the
+    /// tokenizer leaves the GPT to reach), with their Diversity and FID against the real ones.
+    pub round_trip_accuracy: Option<f64>,
+    pub round_trip_diversity: Option<f64>,
+    pub round_trip_fid: Option<f64>,
     /// `accuracy` over the prompts with only phrasings seen in training, and over those with
     /// a test-only phrasing.
     pub seen_phrasing: AccuracyGroup,
@@ -505,6 +510,30 @@ impl EvalReport {
             ),
             row("Text → human", "MMod ↑", h.mmod, None, Some(3.48), 2),
             row(
+                "Text → human",
+                "Action accuracy of real motions through the VQ-VAE % ↑",
+                h.round_trip_accuracy,
+                None,
+                None,
+                1,
+            ),
+            row(
+                "Text → human",
+                "FID of real motions through the VQ-VAE ↓",
+                h.round_trip_fid,
+                None,
+                None,
+                3,
+            ),
+            row(
+                "Text → human",
+                "Diversity of real motions through the VQ-VAE →",
+                h.round_trip_diversity,
+                h.real_diversity,
+                None,
+                2,
+            ),
+            row(
                 "Q&A → human",
                 "Action accuracy % ↑",
                 q.accuracy,
@@ -522,6 +551,30 @@ impl EvalReport {
                 2,
             ),
             row("Q&A → human", "MMod ↑", q.mmod, None, None, 2),
+            row(
+                "Q&A → human",
+                "Action accuracy of real motions through the VQ-VAE % ↑",
+                q.round_trip_accuracy,
+                None,
+                None,
+                1,
+            ),
+            row(
+                "Q&A → human",
+                "FID of real motions through the VQ-VAE ↓",
+                q.round_trip_fid,
+                None,
+                None,
+                3,
+            ),
+            row(
+                "Q&A → human",
+                "Diversity of real motions through the VQ-VAE →",
+                q.round_trip_diversity,
+                q.real_diversity,
+                None,
+                2,
+            ),
             row(
                 "Human captioning",
                 "B@1 ↑",

@@ -7,6 +7,7 @@
 //! is busy with the parts, and the main thread calling into it again would wait on itself.
 
 use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 thread_local! {
     /// Set while this thread runs a part of [`for_each_part`].
@@ -23,8 +24,9 @@ pub(super) fn threads() -> usize {
     candle_core::utils::barrier_pool().n_workers() + 1
 }
 
-/// Runs `f(part)` for every part `0..parts`, each thread taking every `threads()`-th part, with
-/// every loop inside running on that thread.
+/// Runs `f(part)` for every part `0..parts`, the threads taking the next part as they finish
+/// one (a thread the machine holds back does not hold the others up), with every loop inside a
+/// part running on its thread.
 pub(super) fn for_each_part(parts: usize, f: impl Fn(usize) + Sync) {
     let in_part = |part: usize| {
         let _part = PartGuard::enter();
@@ -34,9 +36,13 @@ pub(super) fn for_each_part(parts: usize, f: impl Fn(usize) + Sync) {
         (0..parts).for_each(in_part);
         return;
     }
-    let threads = threads();
-    candle_core::utils::barrier_pool().execute(|thread| {
-        (thread..parts).step_by(threads).for_each(in_part);
+    let next = AtomicUsize::new(0);
+    candle_core::utils::barrier_pool().execute(|_| loop {
+        let part = next.fetch_add(1, Ordering::Relaxed);
+        if part >= parts {
+            break;
+        }
+        in_part(part);
     });
 }
 

@@ -174,6 +174,26 @@ pub(in crate::eval) fn human_task(
         .zip(&real_classified)
         .filter(|((i, _), c)| set_match(&c.scores, &prompts[*i].labels))
         .count();
+    let salt = if task == Task::Answer { 7 } else { 5 };
+    let round_trip: Vec<(usize, Vec<f32>)> = prompts
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| {
+            let decoded = super::human_vq::through_tokenizer(cx, p.features)?;
+            human_joint_features(&decoded, motionglot_core::motion::human::FPS).map(|f| (i, f))
+        })
+        .collect();
+    let round_trip_classified =
+        classifier.classify(round_trip.iter().map(|(_, f)| f.as_slice()))?;
+    let round_trip_hits = round_trip
+        .iter()
+        .zip(&round_trip_classified)
+        .filter(|((i, _), c)| set_match(&c.scores, &prompts[*i].labels))
+        .count();
+    let round_trip_embeddings: Vec<Vec<f64>> = round_trip_classified
+        .into_iter()
+        .map(|c| c.embedding)
+        .collect();
     let gen_embeddings: Vec<Vec<f64>> = classified.into_iter().map(|c| c.embedding).collect();
     let real_embeddings: Vec<Vec<f64>> = real_classified.into_iter().map(|c| c.embedding).collect();
     let mmod_prompts = mmod_prompt_count(cx, prompts.len());
@@ -196,7 +216,6 @@ pub(in crate::eval) fn human_task(
         let classified = classifier.classify(features.iter().map(Vec::as_slice))?;
         groups.push(classified.into_iter().map(|c| c.embedding).collect());
     }
-    let salt = if task == Task::Answer { 7 } else { 5 };
     Ok(HumanReport {
         prompts: prompts.len(),
         samples: prompts.len(),
@@ -205,6 +224,9 @@ pub(in crate::eval) fn human_task(
         seen_phrasing: group(false),
         novel_phrasing: group(true),
         real_accuracy: percent(real_hits, real.len()),
+        round_trip_accuracy: percent(round_trip_hits, round_trip.len()),
+        round_trip_diversity: cx.diversity(&round_trip_embeddings, salt + 2),
+        round_trip_fid: fid(&round_trip_embeddings, &real_embeddings),
         fid: fid(&gen_embeddings, &real_embeddings),
         diversity: cx.diversity(&gen_embeddings, salt),
         real_diversity: cx.diversity(&real_embeddings, salt + 1),

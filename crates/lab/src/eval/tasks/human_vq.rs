@@ -69,25 +69,30 @@ pub(in crate::eval) fn human_vq(cx: &Context, data: &EvalData) -> HumanVqReport 
 /// Joints recovered from the sample's features and from their VQ-VAE reconstruction, cut to
 /// the same length.
 fn reconstruct(cx: &Context, sample: &HumanSample) -> Option<(Vec<Pose>, Vec<Pose>)> {
-    let tokenizer = &cx.bundle.human;
-    let frames = sample.features.len() / FEATURE_DIM;
-    let device = candle_core::Device::Cpu;
-    let features =
-        candle_core::Tensor::from_slice(&sample.features, (frames, FEATURE_DIM), &device).ok()?;
-    let codes = tokenizer.encode(&features).ok()?;
-    let decoded: Vec<f32> = tokenizer
-        .decode(&codes)
-        .ok()?
-        .flatten_all()
-        .ok()?
-        .to_vec1()
-        .ok()?;
+    let decoded = through_tokenizer(cx, &sample.features)?;
     let mut real = recover_from_ric(&sample.features).ok()?;
     let mut recon = recover_from_ric(&decoded).ok()?;
     let n = real.len().min(recon.len());
     real.truncate(n);
     recon.truncate(n);
     Some((real, recon))
+}
+
+/// 263-d features encoded to the bundle's human codes and decoded again.
+pub(in crate::eval) fn through_tokenizer(cx: &Context, features: &[f32]) -> Option<Vec<f32>> {
+    let tokenizer = &cx.bundle.human;
+    let frames = features.len() / FEATURE_DIM;
+    let device = candle_core::Device::Cpu;
+    let features =
+        candle_core::Tensor::from_slice(features, (frames, FEATURE_DIM), &device).ok()?;
+    let codes = tokenizer.encode(&features).ok()?;
+    tokenizer
+        .decode(&codes)
+        .ok()?
+        .flatten_all()
+        .ok()?
+        .to_vec1()
+        .ok()
 }
 
 /// For each wave of `sample`: the highest the waving wrist gets above its shoulder (m, y up)

@@ -118,7 +118,18 @@ pub(super) fn resume(
             state_path.display()
         );
     }
-    let weights_path = out.join(WEIGHTS_FILE);
+    let stats = load_weights(out, varmap)?;
+    let ema_path = out.join(EMA_FILE);
+    let ema_tensors = candle_core::safetensors::load(&ema_path, &Device::Cpu)
+        .with_context(|| format!("reading {}", ema_path.display()))?;
+    let ema = Ema::from_tensors(&ema_tensors, cfg)?;
+    Ok((state, stats, ema))
+}
+
+/// Sets the variables of `varmap` from the `vqvae.safetensors` in `dir` and returns the feature
+/// statistics stored beside them.
+pub(super) fn load_weights(dir: &Path, varmap: &VarMap) -> anyhow::Result<Stats> {
+    let weights_path = dir.join(WEIGHTS_FILE);
     let tensors = candle_core::safetensors::load(&weights_path, &Device::Cpu)
         .with_context(|| format!("reading {}", weights_path.display()))?;
     restore(varmap, &tensors, &weights_path)?;
@@ -128,13 +139,8 @@ pub(super) fn resume(
             .with_context(|| format!("{}: {key} is missing", weights_path.display()))?
             .to_vec1::<f32>()?)
     };
-    let stats = Stats {
+    Ok(Stats {
         mean: stat(MEAN_KEY)?,
         std: stat(STD_KEY)?,
-    };
-    let ema_path = out.join(EMA_FILE);
-    let ema_tensors = candle_core::safetensors::load(&ema_path, &Device::Cpu)
-        .with_context(|| format!("reading {}", ema_path.display()))?;
-    let ema = Ema::from_tensors(&ema_tensors, cfg)?;
-    Ok((state, stats, ema))
+    })
 }

@@ -83,6 +83,16 @@ pub struct VqTrainOptions {
     /// near their average pose (a raised, waving hand comes back below the shoulder).
     #[serde(default)]
     pub arm_weight: f64,
+    /// Weight of a smooth-L1 term on the running sum of the root's yaw-velocity error along the
+    /// window, i.e. on the heading the decoded motion drifts to (human only; 0: off). Per-frame
+    /// yaw errors that the reconstruction loss deems small add up: the decoded body faces ever
+    /// further off, and every root-relative quantity downstream with it.
+    #[serde(default)]
+    pub heading_weight: f64,
+    /// Train the decoder alone: the encoder and codebook stay as loaded, so every motion keeps
+    /// its codes and a GPT trained on them stays valid (a fine-tune of how codes are decoded).
+    #[serde(default)]
+    pub decoder_only: bool,
     #[serde(skip)]
     pub quiet: bool,
 }
@@ -102,6 +112,8 @@ impl Default for VqTrainOptions {
             log_every: 25,
             max_val_windows: 256,
             arm_weight: 0.0,
+            heading_weight: 0.0,
+            decoder_only: false,
             quiet: false,
         }
     }
@@ -118,15 +130,26 @@ pub struct VqReport {
     pub elapsed_s: f64,
 }
 
-/// Trains (or, with `resume` and a checkpoint in `out`, continues) a VQ-VAE on `train`,
-/// validating on `val`, writing checkpoints to `out`.
+/// Where a run's weights come from.
+#[derive(Debug, Clone, Copy)]
+pub enum VqStart<'a> {
+    /// Seeded initialisation.
+    Fresh,
+    /// The checkpoint in `out`, continued up to the run's steps (fresh when there is none).
+    Resume,
+    /// The weights and feature statistics of another checkpoint (its `vqvae.safetensors`),
+    /// with a schedule of the run's own.
+    From(&'a Path),
+}
+
+/// Trains a VQ-VAE on `train` from `start`, validating on `val`, writing checkpoints to `out`.
 pub fn train_vqvae(
     cfg: &VqVaeConfig,
     train: &MotionSet,
     val: &MotionSet,
     opts: &VqTrainOptions,
     out: &Path,
-    resume: bool,
+    start: VqStart<'_>,
 ) -> anyhow::Result<VqReport> {
     cfg.validate()?;
     if train.dim != cfg.input_dim || val.dim != cfg.input_dim {
@@ -152,8 +175,12 @@ pub fn train_vqvae(
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let varmap = VarMap::new();
     let model = TrainableVqVae::new(&varmap, cfg)?;
-    let (mut state, stats, mut ema) = if resume && out.join(STATE_FILE).is_file() {
+    let resuming = matches!(start, VqStart::Resume) && out.join(STATE_FILE).is_file();
+    let (mut state, stats, mut ema) = if resuming {
         checkpoint::resume(out, cfg, &varmap)?
+    } else if let VqStart::From(dir) = start {
+        let stats = checkpoint::load_weights(dir, &varmap)?;
+        (VqState::fresh(cfg, opts), stats, Ema::new(cfg))
     } else {
         seeded_init(
             &varmap,
@@ -174,7 +201,7 @@ pub fn train_vqvae(
     );
     let normalised: Vec<Vec<f32>> = train.motions.iter().map(|m| stats.normalize(m)).collect();
     let val_batches = validation_batches(val, &stats, opts)?;
-    let trainable = optimised_vars(&varmap)?;
+    let trainable = optimised_vars(&varmap, opts.decoder_only)?;
     let mut opt = candle_nn::AdamW::new(
         trainable.clone(),
         ParamsAdamW {
@@ -207,11 +234,18 @@ pub fn train_vqvae(
         }
         let xmax = batch.iter().fold(0f32, |m, v| m.max(v.abs()));
         let x = Tensor::from_vec(batch, (opts.batch, opts.window, d), &Device::Cpu)?;
-        let f = model.forward(&x, opts.arm_weight)?;
+        let f = model.forward(&x, opts.arm_weight, opts.heading_weight)?;
         let mut grads = f.total.backward()?;
         clip_gradients(&mut grads, &trainable, 1.0)?;
         opt.step(&grads)?;
-        state.live_codes = ema.update(model.codebook(), &f.latents, &f.codes, cfg, &mut rng)?;
+        state.live_codes = if opts.decoder_only {
+            f.codes
+                .iter()
+                .collect::<std::collections::HashSet<_>>()
+                .len()
+        } else {
+            ema.update(model.codebook(), &f.latents, &f.codes, cfg, &mut rng)?
+        };
         let zmax = f.latents.iter().fold(0f32, |m, v| m.max(v.abs()));
         let total = f.total.to_scalar::<f32>()?;
         if !total.is_finite() {
@@ -376,9 +410,17 @@ pub(crate) mod tests {
         let train = toy_set(16, 3, 3);
         let val = toy_set(4, 3, 4);
         let dir = tempfile::tempdir().unwrap();
-        train_vqvae(&cfg, &train, &val, &options(10), dir.path(), false).unwrap();
+        train_vqvae(&cfg, &train, &val, &options(10), dir.path(), VqStart::Fresh).unwrap();
         let before = load_checkpoint(dir.path()).unwrap();
-        let report = train_vqvae(&cfg, &train, &val, &options(20), dir.path(), true).unwrap();
+        let report = train_vqvae(
+            &cfg,
+            &train,
+            &val,
+            &options(20),
+            dir.path(),
+            VqStart::Resume,
+        )
+        .unwrap();
         assert_eq!(report.step, 20);
         let after = load_checkpoint(dir.path()).unwrap();
         assert_eq!(after.state.history.len(), 2, "{:?}", after.state.history);
@@ -387,11 +429,78 @@ pub(crate) mod tests {
             after.tensors[MEAN_KEY].to_vec1::<f32>().unwrap()
         );
         // A resume with nothing left to do keeps the checkpoint.
-        let again = train_vqvae(&cfg, &train, &val, &options(20), dir.path(), true).unwrap();
+        let again = train_vqvae(
+            &cfg,
+            &train,
+            &val,
+            &options(20),
+            dir.path(),
+            VqStart::Resume,
+        )
+        .unwrap();
         assert_eq!(again.step, 20);
         // Another architecture is refused.
         let mut other = cfg.clone();
         other.width = 8;
-        assert!(train_vqvae(&other, &train, &val, &options(30), dir.path(), true).is_err());
+        assert!(train_vqvae(
+            &other,
+            &train,
+            &val,
+            &options(30),
+            dir.path(),
+            VqStart::Resume
+        )
+        .is_err());
+    }
+
+    #[test]
+    fn a_decoder_only_fine_tune_changes_the_decoder_alone() {
+        // Human-width features, so that the heading term is part of the objective.
+        let cfg = tiny_config(263);
+        let (train, val) = (toy_set(12, 263, 5), toy_set(4, 263, 6));
+        let (base, tuned) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        train_vqvae(
+            &cfg,
+            &train,
+            &val,
+            &options(10),
+            base.path(),
+            VqStart::Fresh,
+        )
+        .unwrap();
+        let opts = VqTrainOptions {
+            decoder_only: true,
+            heading_weight: 0.5,
+            ..options(10)
+        };
+        let report = train_vqvae(
+            &cfg,
+            &train,
+            &val,
+            &opts,
+            tuned.path(),
+            VqStart::From(base.path()),
+        )
+        .unwrap();
+        assert_eq!(report.step, 10, "a fine-tune runs a schedule of its own");
+        let (before, after) = (
+            load_checkpoint(base.path()).unwrap().tensors,
+            load_checkpoint(tuned.path()).unwrap().tensors,
+        );
+        let changed = |name: &str| {
+            let values = |t: &std::collections::HashMap<String, Tensor>| {
+                t[name].flatten_all().unwrap().to_vec1::<f32>().unwrap()
+            };
+            values(&before) != values(&after)
+        };
+        let mut decoder_changed = false;
+        for name in before.keys() {
+            if name.starts_with("decoder.") {
+                decoder_changed |= changed(name);
+            } else {
+                assert!(!changed(name), "{name} changed");
+            }
+        }
+        assert!(decoder_changed);
     }
 }

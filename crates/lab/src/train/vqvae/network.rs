@@ -15,6 +15,8 @@ use motionglot_core::model::vqvae::VqVaeConfig;
 
 /// The codebook's parameter name; the EMA updates it, the optimiser never does.
 const CODEBOOK: &str = "quantizer.codebook";
+/// Where the decoder's parameters live (what `decoder_only` trains).
+const DECODER_PREFIX: &str = "decoder";
 const COMMIT_BETA: f64 = 1.0;
 const VEL_WEIGHT: f64 = 0.5;
 /// HumanML3D: root-relative joint positions of the 21 non-root joints follow the 4 root values.
@@ -181,7 +183,7 @@ impl TrainableVqVae {
         let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
         let w = cfg.width;
         let enc = vb.pp("encoder.model");
-        let dec = vb.pp("decoder.model");
+        let dec = vb.pp(DECODER_PREFIX).pp("model");
         let k = 2 * cfg.stride_t;
         let p = cfg.stride_t / 2;
         let enc_down = (0..cfg.down_t)
@@ -269,9 +271,15 @@ impl TrainableVqVae {
             .argmin(1)
     }
 
-    /// `arm_weight` scales an extra reconstruction term on the arm joints' positions (see
-    /// [`super::VqTrainOptions::arm_weight`]); it applies to human features only.
-    pub(super) fn forward(&self, x: &Tensor, arm_weight: f64) -> candle_core::Result<Forward> {
+    /// `arm_weight` and `heading_weight` scale the extra terms on the arm joints' positions and
+    /// on the drifting heading (see [`super::VqTrainOptions`]); they apply to human features
+    /// only.
+    pub(super) fn forward(
+        &self,
+        x: &Tensor,
+        arm_weight: f64,
+        heading_weight: f64,
+    ) -> candle_core::Result<Forward> {
         let z = self.encode(x)?;
         let (b, t, c) = z.dims3()?;
         let flat = z.reshape((b * t, c))?;
@@ -286,6 +294,13 @@ impl TrainableVqVae {
         if arm_weight > 0.0 && self.cfg.input_dim >= RIC_START + RIC_LEN {
             let arm = |m: &Tensor| m.narrow(2, ARM_RIC.start, ARM_RIC.len());
             total = (total + (smooth_l1(&(arm(&out)? - arm(x)?)?)? * arm_weight)?)?;
+        }
+        if heading_weight > 0.0 && self.cfg.input_dim >= RIC_START + RIC_LEN {
+            // Channel 0 is the root's yaw velocity; its running error is the heading error
+            // (in the normalised units of the channel).
+            let yaw = |m: &Tensor| m.narrow(2, 0, 1);
+            let heading_error = (yaw(&out)? - yaw(x)?)?.cumsum(1)?;
+            total = (total + (smooth_l1(&heading_error)? * heading_weight)?)?;
         }
         Ok(Forward {
             total,
@@ -352,9 +367,12 @@ pub fn initial_tensors(cfg: &VqVaeConfig, seed: u64) -> anyhow::Result<HashMap<S
 }
 
 /// Every parameter the optimiser updates (all but the EMA-updated codebook), in name order.
-pub(super) fn optimised_vars(varmap: &VarMap) -> anyhow::Result<Vec<Var>> {
+pub(super) fn optimised_vars(varmap: &VarMap, decoder_only: bool) -> anyhow::Result<Vec<Var>> {
     let vars = lock_vars(varmap)?;
-    let mut names: Vec<&String> = vars.keys().filter(|n| *n != CODEBOOK).collect();
+    let mut names: Vec<&String> = vars
+        .keys()
+        .filter(|n| *n != CODEBOOK && (!decoder_only || n.starts_with(DECODER_PREFIX)))
+        .collect();
     names.sort();
     Ok(names.into_iter().map(|n| vars[n].clone()).collect())
 }
@@ -368,7 +386,9 @@ mod tests {
     use crate::train::read_json;
     use crate::train::restore;
     use crate::train::vqvae::tests::{options, tiny_config, toy_set};
-    use crate::train::vqvae::{load_checkpoint, train_vqvae, VqState, STATE_FILE, WEIGHTS_FILE};
+    use crate::train::vqvae::{
+        load_checkpoint, train_vqvae, VqStart, VqState, STATE_FILE, WEIGHTS_FILE,
+    };
     use motionglot_core::model::vqvae::VqVae;
 
     /// Forward equals candle's conv1d; the weight gradient of `sum(out * r)` equals the
@@ -460,7 +480,8 @@ mod tests {
         let train = toy_set(24, 3, 1);
         let val = toy_set(6, 3, 2);
         let dir = tempfile::tempdir().unwrap();
-        let report = train_vqvae(&cfg, &train, &val, &options(40), dir.path(), false).unwrap();
+        let report =
+            train_vqvae(&cfg, &train, &val, &options(40), dir.path(), VqStart::Fresh).unwrap();
         let state: VqState = read_json(&dir.path().join(STATE_FILE)).unwrap();
         let first = state.history.first().unwrap().val.unwrap();
         let last = report.val_recon.unwrap();

@@ -180,12 +180,11 @@ mod x86 {
                 acc[k][1] = _mm256_fmadd_ps(s, _mm256_loadu_ps(row.add(8)), acc[k][1]);
             }
             let o = out.as_mut_ptr();
-            for half in 0..2 {
+            for (half, at) in [o, o.add(8)].into_iter().enumerate() {
                 let sum = _mm256_add_ps(
                     _mm256_add_ps(acc[0][half], acc[1][half]),
                     _mm256_add_ps(acc[2][half], acc[3][half]),
                 );
-                let at = o.add(half * 8);
                 _mm256_storeu_ps(at, _mm256_add_ps(sum, _mm256_loadu_ps(at)));
             }
             16
