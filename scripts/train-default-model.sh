@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Trains the shipped default model models/motionglot-tiny from scratch on this machine:
-# synthetic datasets -> robot and human VQ-VAEs (in parallel) -> GPT-2 -> bundle.
+# synthetic datasets -> robot and human VQ-VAEs (in parallel) -> GPT-2 -> bundle -> the human
+# VQ-VAE's decoder fine-tuned.
 #
 #   scripts/train-default-model.sh [WORK_DIR]      (default WORK_DIR: target/train-default)
 #
@@ -56,4 +57,13 @@ wait "$robot_pid"
   > "$WORK/logs/gpt.json" 2> "$WORK/logs/gpt.log"
 
 "$BIN" train export --checkpoint "$WORK/ckpt/gpt" --out "$OUT" --data "$WORK/data"
+
+# The human VQ-VAE's decoder alone, fine-tuned against the heading its decoded motions drift to;
+# the encoder and codebook stay, so every motion keeps its codes and the GPT stays valid.
+"$BIN" train vqvae --embodiment human --width 64 --nb-code 256 --data "$WORK/data" \
+  --init-from "$WORK/ckpt/vq-human" --decoder-only --heading-weight 0.005 --arm-weight 2.0 \
+  --out "$WORK/ckpt/vq-human-decoder" --steps 300 --batch 32 --lr 2e-4 --warmup 20 \
+  --val-every 300 --checkpoint-every 300 --log-every 100 --seed 7 \
+  > "$WORK/logs/vq-human-decoder.json" 2> "$WORK/logs/vq-human-decoder.log"
+cp "$WORK/ckpt/vq-human-decoder/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
 echo "trained in $(( $(date +%s) - start )) s; bundle: $OUT" >&2

@@ -50,3 +50,17 @@ motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-tes
 motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+# Stage 1b (v2.2): the human VQ-VAE's decoder alone, fine-tuned from the shipped weights with a
+# term on the heading the decoded motion drifts to; the encoder and codebook are unchanged, so
+# every motion keeps its codes and the GPT above stays as trained.
+mkdir -p ft/vq-human-base
+cp models/motionglot-tiny/vqvae_human.safetensors ft/vq-human-base/vqvae.safetensors
+motionglot train vqvae --embodiment human --width 64 --nb-code 256 --data data \
+  --init-from ft/vq-human-base --decoder-only --heading-weight 0.005 --arm-weight 2.0 \
+  --out ft/h0.005 --steps 300 --batch 32 --lr 2e-4 --warmup 20 --val-every 300 \
+  --checkpoint-every 300 --log-every 100 --seed 7 > logs/vq-human-decoder.json 2> logs/vq-human-decoder.log
+cp ft/h0.005/vqvae.safetensors models/motionglot-tiny/vqvae_human.safetensors
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
