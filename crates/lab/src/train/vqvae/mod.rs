@@ -410,17 +410,19 @@ pub(crate) mod tests {
         let train = toy_set(16, 3, 3);
         let val = toy_set(4, 3, 4);
         let dir = tempfile::tempdir().unwrap();
+        let resume_to = |cfg: &VqVaeConfig, steps: usize| {
+            train_vqvae(
+                cfg,
+                &train,
+                &val,
+                &options(steps),
+                dir.path(),
+                VqStart::Resume,
+            )
+        };
         train_vqvae(&cfg, &train, &val, &options(10), dir.path(), VqStart::Fresh).unwrap();
         let before = load_checkpoint(dir.path()).unwrap();
-        let report = train_vqvae(
-            &cfg,
-            &train,
-            &val,
-            &options(20),
-            dir.path(),
-            VqStart::Resume,
-        )
-        .unwrap();
+        let report = resume_to(&cfg, 20).unwrap();
         assert_eq!(report.step, 20);
         let after = load_checkpoint(dir.path()).unwrap();
         assert_eq!(after.state.history.len(), 2, "{:?}", after.state.history);
@@ -429,28 +431,11 @@ pub(crate) mod tests {
             after.tensors[MEAN_KEY].to_vec1::<f32>().unwrap()
         );
         // A resume with nothing left to do keeps the checkpoint.
-        let again = train_vqvae(
-            &cfg,
-            &train,
-            &val,
-            &options(20),
-            dir.path(),
-            VqStart::Resume,
-        )
-        .unwrap();
-        assert_eq!(again.step, 20);
+        assert_eq!(resume_to(&cfg, 20).unwrap().step, 20);
         // Another architecture is refused.
         let mut other = cfg.clone();
         other.width = 8;
-        assert!(train_vqvae(
-            &other,
-            &train,
-            &val,
-            &options(30),
-            dir.path(),
-            VqStart::Resume
-        )
-        .is_err());
+        assert!(resume_to(&other, 30).is_err());
     }
 
     #[test]
