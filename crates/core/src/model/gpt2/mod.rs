@@ -3,13 +3,16 @@
 //! One forward call takes any number of sequences, each contributing any number of new tokens
 //! (a prompt being prefilled or a single decode token), so a serving engine can let sequences
 //! join and leave a running batch between decode steps. The dense layers run once over all new
-//! tokens of the batch; attention runs per sequence against that sequence's own cache, which is
-//! why sequences of different lengths need no padding.
+//! tokens of the batch (or of each thread's part of it, for a small int8 model); attention runs
+//! per sequence against that sequence's own cache, which is why sequences of different lengths
+//! need no padding.
 //!
 //! The shape follows candle-transformers: a [`Config`] mirroring the HF config, [`Gpt2::load`]
-//! and [`Gpt2::forward`] here; the submodules hold the layers (`layers`), the ragged KV cache
-//! with its slice-based attention (`attention`), the vocabulary-subset head (`head`) and the
-//! dense, differentiable forward used for training (`dense`).
+//! and [`Gpt2::forward`] here; the submodules hold the layers (`layers`), the element-wise
+//! steps on plain rows (`rows`), the ragged KV cache with its slice-based attention
+//! (`attention`), the int8 products (`int8`), the thread sharing (`parallel`), the
+//! vocabulary-subset head (`head`) and the dense, differentiable forward used for training
+//! (`dense`).
 
 mod attention;
 mod dense;
