@@ -106,6 +106,34 @@ fn joints_of(outcome: &Outcome) -> Option<&[Pose]> {
     }
 }
 
+/// Motions of some prompts, classified: which prompts' motions perform their action(s), and
+/// every motion's classifier features.
+struct Judged {
+    judged: usize,
+    correct: Vec<usize>,
+    embeddings: Vec<Vec<f64>>,
+}
+
+/// Classifies `motions` (prompt index, joint features) against their prompts' labels.
+fn judge(
+    classifier: &ActionClassifier,
+    motions: &[(usize, Vec<f32>)],
+    prompts: &[HumanPrompt],
+) -> Result<Judged, EvalError> {
+    let classified = classifier.classify(motions.iter().map(|(_, f)| f.as_slice()))?;
+    let correct = motions
+        .iter()
+        .zip(&classified)
+        .filter(|((i, _), c)| set_match(&c.scores, &prompts[*i].labels))
+        .map(|((i, _), _)| *i)
+        .collect();
+    Ok(Judged {
+        judged: motions.len(),
+        correct,
+        embeddings: classified.into_iter().map(|c| c.embedding).collect(),
+    })
+}
+
 pub(in crate::eval) fn human_task(
     cx: &Context,
     classifier: &ActionClassifier,
@@ -142,13 +170,8 @@ pub(in crate::eval) fn human_task(
         .filter_map(|(i, o)| joints_of(o).map(|j| (i, joint_features(j, fps))))
         .collect();
     let failed = prompts.len() - generated.len();
-    let classified = classifier.classify(generated.iter().map(|(_, f)| f.as_slice()))?;
-    let correct: Vec<usize> = generated
-        .iter()
-        .zip(&classified)
-        .filter(|((i, _), c)| set_match(&c.scores, &prompts[*i].labels))
-        .map(|((i, _), _)| *i)
-        .collect();
+    let generated = judge(classifier, &generated, prompts)?;
+    let correct = generated.correct;
     let hits = correct.len();
     let group = |novel: bool| {
         let prompts_in = prompts.iter().filter(|p| p.novel_phrasing == novel).count();
@@ -161,41 +184,23 @@ pub(in crate::eval) fn human_task(
             accuracy: percent(hits_in, prompts_in),
         }
     };
+    let fps_real = motionglot_core::motion::human::FPS;
     let real: Vec<(usize, Vec<f32>)> = prompts
         .iter()
         .enumerate()
-        .filter_map(|(i, p)| {
-            human_joint_features(p.features, motionglot_core::motion::human::FPS).map(|f| (i, f))
-        })
+        .filter_map(|(i, p)| human_joint_features(p.features, fps_real).map(|f| (i, f)))
         .collect();
-    let real_classified = classifier.classify(real.iter().map(|(_, f)| f.as_slice()))?;
-    let real_hits = real
-        .iter()
-        .zip(&real_classified)
-        .filter(|((i, _), c)| set_match(&c.scores, &prompts[*i].labels))
-        .count();
-    let salt = if task == Task::Answer { 7 } else { 5 };
+    let real = judge(classifier, &real, prompts)?;
     let round_trip: Vec<(usize, Vec<f32>)> = prompts
         .iter()
         .enumerate()
         .filter_map(|(i, p)| {
             let decoded = super::human_vq::through_tokenizer(cx, p.features)?;
-            human_joint_features(&decoded, motionglot_core::motion::human::FPS).map(|f| (i, f))
+            human_joint_features(&decoded, fps_real).map(|f| (i, f))
         })
         .collect();
-    let round_trip_classified =
-        classifier.classify(round_trip.iter().map(|(_, f)| f.as_slice()))?;
-    let round_trip_hits = round_trip
-        .iter()
-        .zip(&round_trip_classified)
-        .filter(|((i, _), c)| set_match(&c.scores, &prompts[*i].labels))
-        .count();
-    let round_trip_embeddings: Vec<Vec<f64>> = round_trip_classified
-        .into_iter()
-        .map(|c| c.embedding)
-        .collect();
-    let gen_embeddings: Vec<Vec<f64>> = classified.into_iter().map(|c| c.embedding).collect();
-    let real_embeddings: Vec<Vec<f64>> = real_classified.into_iter().map(|c| c.embedding).collect();
+    let round_trip = judge(classifier, &round_trip, prompts)?;
+    let salt = if task == Task::Answer { 7 } else { 5 };
     let mmod_prompts = mmod_prompt_count(cx, prompts.len());
     cx.note(&format!(
         "{label} MMod: {mmod_prompts} prompts x {}",
@@ -223,13 +228,13 @@ pub(in crate::eval) fn human_task(
         accuracy: percent(hits, prompts.len()),
         seen_phrasing: group(false),
         novel_phrasing: group(true),
-        real_accuracy: percent(real_hits, real.len()),
-        round_trip_accuracy: percent(round_trip_hits, round_trip.len()),
-        round_trip_diversity: cx.diversity(&round_trip_embeddings, salt + 2),
-        round_trip_fid: fid(&round_trip_embeddings, &real_embeddings),
-        fid: fid(&gen_embeddings, &real_embeddings),
-        diversity: cx.diversity(&gen_embeddings, salt),
-        real_diversity: cx.diversity(&real_embeddings, salt + 1),
+        real_accuracy: percent(real.correct.len(), real.judged),
+        round_trip_accuracy: percent(round_trip.correct.len(), round_trip.judged),
+        round_trip_diversity: cx.diversity(&round_trip.embeddings, salt + 2),
+        round_trip_fid: fid(&round_trip.embeddings, &real.embeddings),
+        fid: fid(&generated.embeddings, &real.embeddings),
+        diversity: cx.diversity(&generated.embeddings, salt),
+        real_diversity: cx.diversity(&real.embeddings, salt + 1),
         mmod: mmod(&groups),
         mmod_prompts,
         mmod_samples: cx.options.mmod_samples,
