@@ -90,9 +90,7 @@ impl Conv1D {
             Activation::Gelu => y.apply_op1_no_bwd(&FastGelu),
         }
     }
-}
 
-impl Conv1D {
     /// [`Conv1D::forward_then`] on plain rows (`d_in` wide each): the int8 product reads and
     /// writes them directly, other weights go through a tensor.
     pub(super) fn forward_rows(
