@@ -11,7 +11,7 @@ use motionglot_core::model::bundle::{
     self, BundleConfig, BundleParts, MotionConfig, TextVocabulary, FORMAT_VERSION,
 };
 use motionglot_core::model::gpt2;
-use motionglot_core::model::template::{TaskPrefixes, Template};
+use motionglot_core::model::template::{Task, TaskPrefixes, Template};
 use motionglot_core::model::tokenizer::{extend_with_motion_tokens, TextCodec};
 use motionglot_core::model::vocabulary::VocabLayout;
 use motionglot_core::model::vqvae::{Activation, VqVaeConfig};
@@ -171,8 +171,28 @@ pub struct GptArgs {
     /// about 0.09 on the shipped shape, fixed ones do not).
     #[arg(long, default_value_t = 0.02)]
     goal_rms: f64,
+    /// How often a task's sequences are drawn relative to the others, as TASK=WEIGHT
+    /// (repeatable; tasks: robot, human, goal, answer, caption-human, caption-robot; a task
+    /// not named weighs 1).
+    #[arg(long = "task-weight", value_parser = parse_task_weight)]
+    task_weights: Vec<(String, f64)>,
     #[arg(long)]
     quiet: bool,
+}
+
+fn parse_task_weight(arg: &str) -> Result<(String, f64), String> {
+    let (task, weight) = arg
+        .split_once('=')
+        .ok_or_else(|| format!("{arg:?}: expected TASK=WEIGHT"))?;
+    let task: Task = task.trim().parse().map_err(|e| format!("{e}"))?;
+    let weight: f64 = weight
+        .trim()
+        .parse()
+        .map_err(|_| format!("{arg:?}: the weight is not a number"))?;
+    if !(weight.is_finite() && weight > 0.0) {
+        return Err(format!("{arg:?}: the weight must be positive"));
+    }
+    Ok((task.name().to_owned(), weight))
 }
 
 #[derive(Args)]
@@ -383,6 +403,7 @@ fn train_gpt(args: GptArgs) -> anyhow::Result<()> {
         val_per_task: args.val_per_task,
         goal_init: args.goal_init,
         goal_rms: args.goal_rms,
+        task_weights: args.task_weights.into_iter().collect(),
         quiet: args.quiet,
     };
     let report = gpt::train_gpt(&setup, &train, &val, &opts, &args.out, args.resume)?;

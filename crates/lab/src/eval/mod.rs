@@ -322,6 +322,14 @@ mod tests {
             r.seen_phrasing.prompts + r.novel_phrasing.prompts,
             r.prompts
         );
+        assert!(r.round_trip_direction_adherence.is_some());
+        let prompts_by_length: usize = r.by_program_length.iter().map(|l| l.prompts).sum();
+        assert_eq!(prompts_by_length, r.prompts);
+        assert!(r
+            .by_step
+            .iter()
+            .all(|s| s.steps > 0 && s.direction >= s.passed));
+        assert!(report.markdown().contains("## Text → robot: steps"));
         assert_eq!(report.text_to_robot.mmod_prompts, 2);
         assert_eq!(report.goal.samples, report.goal.cells * 3);
         assert!(report.goal.cells >= 1);

@@ -67,6 +67,29 @@ pub struct AdherenceGroup {
     pub direction_adherence_free_timing: Option<f64>,
 }
 
+/// The span-aligned checks of one kind of program step over all text-to-robot samples.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepAdherence {
+    pub step: String,
+    pub steps: usize,
+    /// Steps whose command names an amount (metres, degrees, turns, a radius).
+    pub with_amount: usize,
+    /// % of the steps going the right way, the amount aside ...
+    pub direction: Option<f64>,
+    /// ... and passing whole (within a third of the named amount as well).
+    pub passed: Option<f64>,
+    /// % of the steps with a named amount that pass whole.
+    pub passed_with_amount: Option<f64>,
+}
+
+/// Direction adherence of the programs of one length (number of steps).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LengthAdherence {
+    pub steps: usize,
+    pub prompts: usize,
+    pub direction_adherence: Option<f64>,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TextToRobotReport {
     pub prompts: usize,
@@ -81,11 +104,18 @@ pub struct TextToRobotReport {
     /// ([`super::robot_checks::follows_in_some_timing`]).
     pub direction_adherence_free_timing: Option<f64>,
     pub real_direction_adherence_free_timing: Option<f64>,
+    /// Both rules on the real trajectories after a round trip through the robot VQ-VAE: what
+    /// the tokenizer leaves of them (a trajectory it cannot take counts as a miss).
+    pub round_trip_direction_adherence: Option<f64>,
+    pub round_trip_direction_adherence_free_timing: Option<f64>,
     /// The prompts whose caption uses only phrasings seen in training (their step
     /// transitions may still be new) ...
     pub seen_phrasing: AdherenceGroup,
     /// ... and those with a test-only phrasing (a synonym never seen in training).
     pub novel_phrasing: AdherenceGroup,
+    /// The span-aligned check per kind of step, and per program length: where it fails.
+    pub by_step: Vec<StepAdherence>,
+    pub by_program_length: Vec<LengthAdherence>,
     /// Back-translation: the generated motion captioned by the model vs the references.
     pub back_translation_bleu1: Option<f64>,
     pub back_translation_bleu4: Option<f64>,
@@ -342,6 +372,22 @@ impl EvalReport {
                 "Direction adherence, free timing % ↑",
                 r.direction_adherence_free_timing,
                 r.real_direction_adherence_free_timing,
+                None,
+                1,
+            ),
+            row(
+                "Text → robot",
+                "Direction adherence of real motions through the VQ-VAE % ↑",
+                r.round_trip_direction_adherence,
+                None,
+                None,
+                1,
+            ),
+            row(
+                "Text → robot",
+                "… free timing % ↑",
+                r.round_trip_direction_adherence_free_timing,
+                None,
                 None,
                 1,
             ),
@@ -645,7 +691,42 @@ impl EvalReport {
              FID, Diversity and MMod are comparable with the real-data column, not with the \
              paper's. ↑ higher is better, ↓ lower, → closer to real.\n",
         );
+        out.push_str(&self.text_to_robot.steps_markdown());
         out.push_str(&self.human_vqvae.markdown());
+        out
+    }
+}
+
+impl TextToRobotReport {
+    /// A section of its own: where the span-aligned check fails, by step and program length.
+    fn steps_markdown(&self) -> String {
+        let mut out = String::from(
+            "\n## Text → robot: steps\n\nThe span-aligned check of every step of every sample. \
+             Direction: the step goes the right way, its amount aside; passed: within a third \
+             of a named amount as well.\n\n\
+             | Step | Steps | With an amount | Direction % | Passed % | Passed, with an amount % |\n\
+             |---|---:|---:|---:|---:|---:|\n",
+        );
+        for s in &self.by_step {
+            out.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} |\n",
+                s.step,
+                s.steps,
+                s.with_amount,
+                cell(s.direction, 1),
+                cell(s.passed, 1),
+                cell(s.passed_with_amount, 1)
+            ));
+        }
+        out.push_str("\n| Program steps | Prompts | Direction adherence % |\n|---:|---:|---:|\n");
+        for l in &self.by_program_length {
+            out.push_str(&format!(
+                "| {} | {} | {} |\n",
+                l.steps,
+                l.prompts,
+                cell(l.direction_adherence, 1)
+            ));
+        }
         out
     }
 }

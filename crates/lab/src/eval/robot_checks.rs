@@ -74,6 +74,10 @@ pub struct StepCheck {
     pub left_m: f64,
     pub turn_rad: f64,
     pub odometer_m: f64,
+    /// The direction rule alone held (the named amount aside).
+    pub direction_passed: bool,
+    /// The command names an amount for this step.
+    pub names_amount: bool,
     pub passed: bool,
 }
 
@@ -226,6 +230,14 @@ pub fn check_program(
                 left_m: m.left_m,
                 turn_rad: m.turn_rad,
                 odometer_m: m.odometer_m,
+                direction_passed: direction_passes(
+                    motion,
+                    m.forward_m,
+                    m.left_m,
+                    m.turn_rad,
+                    m.odometer_m,
+                ),
+                names_amount: !named_amounts(step).is_empty(),
                 passed: trajectory.passes(step, start, end),
             }
         })

@@ -2,9 +2,10 @@
 //!
 //! - Loss: cross-entropy on the answer tokens only (everything after the task start token,
 //!   the gait token and the task end token included); the prompt is context.
-//! - Batches: a pool of `batch * 8` sequences is drawn (task uniformly among the tasks present,
-//!   then a sequence of that task uniformly), sorted by length and cut into batches, so that
-//!   padding stays small; pads are `<|endoftext|>` and carry no loss.
+//! - Batches: a pool of `batch * 8` sequences is drawn (task among the tasks present, uniformly
+//!   or in proportion to `task_weights`, then a sequence of that task uniformly), sorted by
+//!   length and cut into batches, so that padding stays small; pads are `<|endoftext|>` and
+//!   carry no loss.
 //! - AdamW, linear warm-up then cosine decay to 10 % of the peak rate, gradient norm clipped
 //!   at 1.
 //! - A checkpoint is a complete model bundle (`BundleParts::write`, so it is loaded back and
@@ -66,6 +67,10 @@ pub struct GptTrainOptions {
     /// (about 0.09 on the shipped shape).
     #[serde(default = "default_goal_rms")]
     pub goal_rms: f64,
+    /// Relative draw weight of a task's sequences (by [`Task::name`]); a task not named
+    /// weighs 1. Empty: every task equally often.
+    #[serde(default)]
+    pub task_weights: BTreeMap<String, f64>,
     #[serde(skip)]
     pub quiet: bool,
 }
@@ -103,6 +108,7 @@ impl Default for GptTrainOptions {
             val_per_task: 48,
             goal_init: GoalInit::Random,
             goal_rms: default_goal_rms(),
+            task_weights: BTreeMap::new(),
             quiet: false,
         }
     }
@@ -167,6 +173,9 @@ fn make_batch(seqs: &[&Sequence], pad: u32) -> Batch {
 /// uninterrupted one would.
 struct Sampler<'a> {
     by_task: Vec<Vec<&'a Sequence>>,
+    /// Running sums of the tasks' draw weights (`None`: uniform, which draws as runs before
+    /// weights existed did).
+    cumulative_weights: Option<Vec<f64>>,
     batch: usize,
     seed: u64,
     pool_index: Option<usize>,
@@ -174,22 +183,56 @@ struct Sampler<'a> {
 }
 
 impl<'a> Sampler<'a> {
-    fn new(train: &'a [Sequence], batch: usize, seed: u64) -> Self {
+    fn new(
+        train: &'a [Sequence],
+        batch: usize,
+        seed: u64,
+        weights: &BTreeMap<String, f64>,
+    ) -> anyhow::Result<Self> {
         let mut groups: BTreeMap<&'static str, Vec<&Sequence>> = BTreeMap::new();
         for s in train {
             groups.entry(s.task.name()).or_default().push(s);
         }
-        Self {
+        for (task, weight) in weights {
+            task.parse::<Task>()
+                .map_err(|e| anyhow::anyhow!("task weight: {e}"))?;
+            anyhow::ensure!(
+                weight.is_finite() && *weight > 0.0,
+                "task weight of {task}: {weight} (must be a positive number)"
+            );
+        }
+        let cumulative_weights = (!weights.is_empty()).then(|| {
+            groups
+                .keys()
+                .scan(0.0, |sum, task| {
+                    *sum += weights.get(*task).copied().unwrap_or(1.0);
+                    Some(*sum)
+                })
+                .collect()
+        });
+        Ok(Self {
             by_task: groups.into_values().collect(),
+            cumulative_weights,
             batch,
             seed,
             pool_index: None,
             pool: Vec::new(),
+        })
+    }
+
+    fn draw_task(&self, rng: &mut ChaCha8Rng) -> usize {
+        match &self.cumulative_weights {
+            None => rng.random_range(0..self.by_task.len()),
+            Some(sums) => {
+                let total = sums.last().copied().unwrap_or(0.0);
+                let x = rng.random::<f64>() * total;
+                sums.iter().position(|&s| x < s).unwrap_or(sums.len() - 1)
+            }
         }
     }
 
-    /// The batch of training step `step`: task uniformly among the tasks present, then a
-    /// sequence of that task uniformly.
+    /// The batch of training step `step`: a task by the draw weights, then a sequence of
+    /// that task uniformly.
     fn batch_at(&mut self, step: usize) -> &[&'a Sequence] {
         let index = step / POOL_BATCHES;
         if self.pool_index != Some(index) {
@@ -198,7 +241,7 @@ impl<'a> Sampler<'a> {
             );
             let mut pool: Vec<&Sequence> = (0..self.batch * POOL_BATCHES)
                 .map(|_| {
-                    let task = &self.by_task[rng.random_range(0..self.by_task.len())];
+                    let task = &self.by_task[self.draw_task(&mut rng)];
                     task[rng.random_range(0..task.len())]
                 })
                 .collect();
@@ -522,7 +565,7 @@ fn train_gpt_until(
     let mut engine = FastGpt::new(layout, params, default_threads())?;
     let pad = setup.config.vocabulary.end_of_text.id;
     let val_subset = validation_subset(val, opts.val_per_task, opts.seed);
-    let mut sampler = Sampler::new(train, opts.batch, opts.seed ^ 2);
+    let mut sampler = Sampler::new(train, opts.batch, opts.seed ^ 2, &opts.task_weights)?;
     let progress = Progress::new(opts.steps as u64, resumed_at as u64, opts.quiet);
     let elapsed_before = state.elapsed_s;
     let (mut acc, mut acc_n, mut run_tokens) = (0f64, 0usize, 0u64);
@@ -695,6 +738,60 @@ mod tests {
             log_every: 10,
             quiet: true,
             ..Default::default()
+        }
+    }
+
+    /// `count` one-token sequences of each task.
+    fn sequences_of(tasks: &[Task], count: usize) -> Vec<Sequence> {
+        tasks
+            .iter()
+            .flat_map(|&task| {
+                (0..count).map(move |i| Sequence {
+                    task,
+                    ids: vec![i as u32, 1],
+                    prompt_len: 1,
+                })
+            })
+            .collect()
+    }
+
+    fn drawn_share(sampler: &mut Sampler, task: Task, steps: usize) -> f64 {
+        let drawn: Vec<Task> = (0..steps)
+            .flat_map(|step| {
+                sampler
+                    .batch_at(step)
+                    .iter()
+                    .map(|s| s.task)
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        drawn.iter().filter(|&&t| t == task).count() as f64 / drawn.len() as f64
+    }
+
+    #[test]
+    fn task_weights_set_how_often_a_task_is_drawn() {
+        let tasks = [Task::Robot, Task::Human, Task::Goal];
+        let seqs = sequences_of(&tasks, 5);
+        let uniform = BTreeMap::new();
+        let mut plain = Sampler::new(&seqs, 8, 3, &uniform).unwrap();
+        let share = drawn_share(&mut plain, Task::Robot, 400);
+        assert!((share - 1.0 / 3.0).abs() < 0.03, "{share}");
+        // Robot 3, goal 1 (not named), human 1: three fifths robot.
+        let weights = BTreeMap::from([("robot".to_owned(), 3.0), ("human".to_owned(), 1.0)]);
+        let mut weighted = Sampler::new(&seqs, 8, 3, &weights).unwrap();
+        let share = drawn_share(&mut weighted, Task::Robot, 400);
+        assert!((share - 0.6).abs() < 0.03, "{share}");
+        assert_eq!(
+            weighted.batch_at(17).to_vec(),
+            Sampler::new(&seqs, 8, 3, &weights)
+                .unwrap()
+                .batch_at(17)
+                .to_vec(),
+            "a step's batch depends on the seed and the step only"
+        );
+        for bad in [("robot", 0.0), ("robot", f64::NAN), ("walking", 1.0)] {
+            let weights = BTreeMap::from([(bad.0.to_owned(), bad.1)]);
+            assert!(Sampler::new(&seqs, 8, 3, &weights).is_err(), "{bad:?}");
         }
     }
 

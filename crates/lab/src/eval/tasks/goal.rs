@@ -3,15 +3,14 @@
 
 use std::collections::BTreeSet;
 
-use candle_core::Tensor;
 use motionglot_core::model::bundle::MotionTokenizer;
 use motionglot_core::model::template::Task;
-use motionglot_core::motion::robot::{integrate, velocities_from_flat, BodyVelocity, Pose2};
+use motionglot_core::motion::robot::{integrate, BodyVelocity, Pose2};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::percent;
+use super::{percent, through_robot_tokenizer};
 use crate::eval::metrics::{self, mmod, Standardizer};
 use crate::eval::report::GoalReport;
 use crate::eval::robot_checks::robot_features;
@@ -206,11 +205,7 @@ fn round_trip<'a>(
 }
 
 fn round_trip_end(robot: &MotionTokenizer, velocities: &[BodyVelocity], fps: f32) -> Option<Pose2> {
-    let flat: Vec<f32> = velocities.iter().flat_map(|v| v.to_array()).collect();
-    let features = Tensor::from_vec(flat, (velocities.len(), 3), robot.vqvae.device()).ok()?;
-    let codes = robot.encode(&features).ok()?;
-    let decoded = robot.decode(&codes).ok()?.flatten_all().ok()?;
-    let decoded = velocities_from_flat(&decoded.to_vec1::<f32>().ok()?).ok()?;
+    let decoded = through_robot_tokenizer(robot, velocities)?;
     integrate(&decoded, fps, Pose2::default())
         .ok()?
         .last()

@@ -13,7 +13,24 @@ pub(super) use human::{human_task, question_prompts, text_to_human_prompts, trai
 pub(super) use human_vq::human_vq;
 pub(super) use robot::text_to_robot;
 
+use candle_core::Tensor;
+use motionglot_core::model::bundle::MotionTokenizer;
+use motionglot_core::motion::robot::{velocities_from_flat, BodyVelocity};
+
 use super::Context;
+
+/// Real robot velocities after a round trip through the bundle's robot VQ-VAE (encode,
+/// decode): what the tokenizer alone does to a motion, `None` where it cannot take it.
+fn through_robot_tokenizer(
+    robot: &MotionTokenizer,
+    velocities: &[BodyVelocity],
+) -> Option<Vec<BodyVelocity>> {
+    let flat: Vec<f32> = velocities.iter().flat_map(|v| v.to_array()).collect();
+    let features = Tensor::from_vec(flat, (velocities.len(), 3), robot.vqvae.device()).ok()?;
+    let codes = robot.encode(&features).ok()?;
+    let decoded = robot.decode(&codes).ok()?.flatten_all().ok()?;
+    velocities_from_flat(&decoded.to_vec1::<f32>().ok()?).ok()
+}
 
 /// Whether a text built from `templates` uses one of the split's test-only phrasings.
 fn uses_held_out_phrasing(templates: &[String], held_out: &[&str]) -> bool {

@@ -5,11 +5,15 @@ use motionglot_core::engine::request::MotionInput;
 use motionglot_core::engine::sampling::SamplingParams;
 use motionglot_core::model::template::{Gait, Task};
 
-use super::{mmod_prompt_count, percent, scaled, uses_held_out_phrasing};
+use super::{mmod_prompt_count, percent, scaled, through_robot_tokenizer, uses_held_out_phrasing};
 use crate::eval::data::spread_indices;
 use crate::eval::metrics::{corpus_bleu, corpus_rouge_l, mmod, tokenize, Standardizer};
-use crate::eval::report::{AdherenceGroup, GaitReport, TextToRobotReport};
-use crate::eval::robot_checks::{check_program, follows_in_some_timing, robot_features};
+use std::collections::BTreeMap;
+
+use crate::eval::report::{
+    AdherenceGroup, GaitReport, LengthAdherence, StepAdherence, TextToRobotReport,
+};
+use crate::eval::robot_checks::{check_program, follows_in_some_timing, robot_features, StepCheck};
 use crate::eval::runner::{Job, Outcome, Prompt, Sample};
 use crate::eval::{phase_seed, Context, EvalData, Phase};
 
@@ -18,6 +22,37 @@ fn gait_of(gait: crate::data::Gait) -> Gait {
     match gait {
         crate::data::Gait::Trot => Gait::Trot,
         crate::data::Gait::Gallop => Gait::Gallop,
+    }
+}
+
+/// Counts of one kind of step over the samples.
+#[derive(Debug, Clone, Copy, Default)]
+struct StepTally {
+    steps: usize,
+    with_amount: usize,
+    direction: usize,
+    passed: usize,
+    passed_with_amount: usize,
+}
+
+impl StepTally {
+    fn add(&mut self, check: &StepCheck) {
+        self.steps += 1;
+        self.with_amount += usize::from(check.names_amount);
+        self.direction += usize::from(check.direction_passed);
+        self.passed += usize::from(check.passed);
+        self.passed_with_amount += usize::from(check.passed && check.names_amount);
+    }
+
+    fn report(&self, step: &str) -> StepAdherence {
+        StepAdherence {
+            step: step.to_owned(),
+            steps: self.steps,
+            with_amount: self.with_amount,
+            direction: percent(self.direction, self.steps),
+            passed: percent(self.passed, self.steps),
+            passed_with_amount: percent(self.passed_with_amount, self.with_amount),
+        }
     }
 }
 
@@ -79,8 +114,12 @@ pub(in crate::eval) fn text_to_robot(
     let mut failed = 0;
     let (mut follows, mut real_follows) = (0, 0);
     let (mut follows_free, mut real_follows_free) = (0, 0);
+    let (mut round_trip_follows, mut round_trip_follows_free) = (0, 0);
     // [seen phrasings, novel phrasings]: prompts, span-aligned hits, free-timing hits.
     let mut by_phrasing = [PhrasingGroup::default(); 2];
+    let mut by_step: BTreeMap<&'static str, StepTally> = BTreeMap::new();
+    // Program length -> (prompts, span-aligned hits).
+    let mut by_length: BTreeMap<usize, (usize, usize)> = BTreeMap::new();
     let frames_per_token = cx.bundle.config.motion.frames_per_token;
     let (mut gait_hits, mut gallop_answers, mut gallop_hits, mut gallop_prompts) = (0, 0, 0, 0);
     let mut generated_features = Vec::new();
@@ -105,6 +144,24 @@ pub(in crate::eval) fn text_to_robot(
             cx.fps,
             frames_per_token,
         ));
+        if let Some(decoded) = through_robot_tokenizer(&cx.bundle.robot, &prompt.velocities) {
+            round_trip_follows += usize::from(
+                check_program(
+                    &prompt.program,
+                    &prompt.spans,
+                    prompt.frames,
+                    &decoded,
+                    cx.fps,
+                )
+                .follows,
+            );
+            round_trip_follows_free += usize::from(follows_in_some_timing(
+                &prompt.program,
+                &decoded,
+                cx.fps,
+                frames_per_token,
+            ));
+        }
         real_features.push(robot_features(&prompt.velocities, cx.fps));
         let group = &mut by_phrasing[usize::from(novel_phrasing(prompt))];
         group.prompts += 1;
@@ -124,6 +181,12 @@ pub(in crate::eval) fn text_to_robot(
         );
         let free = follows_in_some_timing(&prompt.program, &velocities, cx.fps, frames_per_token);
         follows += usize::from(check.follows);
+        for step in &check.steps {
+            by_step.entry(step.step).or_default().add(step);
+        }
+        let length = by_length.entry(prompt.program.steps.len()).or_default();
+        length.0 += 1;
+        length.1 += usize::from(check.follows);
         follows_free += usize::from(free);
         group.follows += usize::from(check.follows);
         group.follows_free += usize::from(free);
@@ -203,7 +266,18 @@ pub(in crate::eval) fn text_to_robot(
         direction_adherence_free_timing: percent(follows_free, n),
         seen_phrasing: by_phrasing[0].report(),
         novel_phrasing: by_phrasing[1].report(),
+        by_step: by_step.iter().map(|(step, t)| t.report(step)).collect(),
+        by_program_length: by_length
+            .iter()
+            .map(|(&steps, &(prompts, hits))| LengthAdherence {
+                steps,
+                prompts,
+                direction_adherence: percent(hits, prompts),
+            })
+            .collect(),
         real_direction_adherence_free_timing: percent(real_follows_free, n),
+        round_trip_direction_adherence: percent(round_trip_follows, n),
+        round_trip_direction_adherence_free_timing: percent(round_trip_follows_free, n),
         back_translation_bleu1: scaled(bleu.map(|b| b.at(1))),
         back_translation_bleu4: scaled(bleu.map(|b| b.at(4))),
         back_translation_rouge_l: scaled(corpus_rouge_l(&candidates, &references)),
