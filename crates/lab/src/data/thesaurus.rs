@@ -3,11 +3,15 @@
 //! the lexicon's words, and VADER's strongly negative words; `scripts/lexicon/derive.py`) and
 //! the texts a model was trained on: every word or phrase of the thesaurus that the texts never
 //! use gets the first of its candidates that they do use, and a compound the texts write closed
-//! or hyphenated is read in their spelling.
+//! or hyphenated is read in their spelling, however the user writes it (closed, hyphenated or
+//! as two words).
 
 use std::collections::{HashMap, HashSet};
 
 use motionglot_core::model::synonyms::{phrases, Synonyms};
+
+/// The least letters of each half of a compound that is also read when written as two words.
+const OPEN_PART_LETTERS: usize = 3;
 
 const THESAURUS_TSV: &str = include_str!("../../data/lexicon/thesaurus.tsv");
 
@@ -51,19 +55,32 @@ pub fn synonyms_for(texts: &[String]) -> Synonyms {
             .iter()
             .filter(|(word, _)| !known.contains(*word))
             .filter_map(|(word, _)| Some((*word, choice(word)?)))
-            .chain(spellings.iter().map(|(w, r)| (w.as_str(), r.as_str()))),
+            .chain(
+                spellings
+                    .iter()
+                    // A two-word phrase of the thesaurus keeps its meaning ("run away" is
+                    // "run", not "runaway").
+                    .filter(|(w, _)| !(w.contains(' ') && by_word.contains_key(w.as_str())))
+                    .map(|(w, r)| (w.as_str(), r.as_str())),
+            ),
     )
 }
 
-/// Hyphenated and closed spellings of one compound: "side-step" for a corpus that writes
-/// "sidestep" (both halves being words of it), "counterclockwise" for one that writes
-/// "counter-clockwise".
+/// Other spellings of one compound: "side-step" and "side step" for a corpus that writes
+/// "sidestep" (both halves being words of it, the open form only where each half has at least
+/// three letters, so that "in to" is not read as "into"), "counterclockwise" and "counter
+/// clockwise" for one that writes "counter-clockwise". A spelling the corpus uses itself is
+/// never replaced.
 fn spelling_variants(known: &HashSet<String>) -> Vec<(String, String)> {
     let words: Vec<&String> = known.iter().filter(|w| !w.contains(' ')).collect();
     let mut variants = Vec::new();
     for word in words {
         if word.contains('-') {
             variants.push((word.replace('-', ""), word.clone()));
+            let open = word.replace('-', " ");
+            if word.split('-').all(|part| part.len() >= OPEN_PART_LETTERS) {
+                variants.push((open, word.clone()));
+            }
             continue;
         }
         let splits = word.char_indices().map(|(i, _)| i).filter(|&i| i >= 2);
@@ -71,6 +88,9 @@ fn spelling_variants(known: &HashSet<String>) -> Vec<(String, String)> {
             let (left, right) = word.split_at(i);
             if known.contains(left) && known.contains(right) {
                 variants.push((format!("{left}-{right}"), word.clone()));
+                if left.len() >= OPEN_PART_LETTERS && right.len() >= OPEN_PART_LETTERS {
+                    variants.push((format!("{left} {right}"), word.clone()));
+                }
             }
         }
     }
@@ -112,8 +132,18 @@ mod tests {
             "turn counter-clockwise",
         ]));
         assert_eq!(synonyms.get("side-step"), Some("sidestep"));
+        assert_eq!(synonyms.get("side step"), Some("sidestep"));
         assert_eq!(synonyms.get("counterclockwise"), Some("counter-clockwise"));
+        assert_eq!(synonyms.get("counter clockwise"), Some("counter-clockwise"));
         assert_eq!(synonyms.get("sidestep"), None);
+        // Short halves stay two words, and a spelling the texts use is never replaced.
+        let synonyms = synonyms_for(&texts(&["walk into the room", "walk in to the left"]));
+        assert_eq!(synonyms.get("in to"), None);
+        let synonyms = synonyms_for(&texts(&["sidestep left", "side step right"]));
+        assert_eq!(synonyms.get("side step"), None);
+        // A thesaurus phrase keeps its thesaurus reading.
+        let synonyms = synonyms_for(&texts(&["run forward", "a runaway", "away"]));
+        assert_eq!(synonyms.get("run away"), Some("run"));
     }
 
     #[test]
