@@ -17,6 +17,8 @@ SEED=${SEED:-1234}
 VQ_HUMAN_STEPS=${VQ_HUMAN_STEPS:-1600}
 VQ_ROBOT_STEPS=${VQ_ROBOT_STEPS:-400}
 GPT_STEPS=${GPT_STEPS:-12000}
+GPT_LEG2_STEPS=${GPT_LEG2_STEPS:-22000}
+GPT_LEG3_STEPS=${GPT_LEG3_STEPS:-36000}
 RESUME=${RESUME:-1}
 
 resume_flag=()
@@ -30,7 +32,7 @@ cp target/release/motionglot "$BIN"
 
 start=$(date +%s)
 # The robot VQ-VAE learns from the small set (velocities are simple); the human VQ-VAE and the
-# GPT from the medium one.
+# GPT's first legs from the medium one, its last leg from the full-size one.
 if [[ ! -f "$WORK/data-small/summary.json" ]]; then
   "$BIN" dataset build --out "$WORK/data-small" --size small --seed 2024 --quiet > "$WORK/logs/dataset-small.json"
 fi
@@ -56,7 +58,25 @@ wait "$robot_pid"
   --checkpoint-every 250 --seed "$SEED" "${resume_flag[@]}" \
   > "$WORK/logs/gpt.json" 2> "$WORK/logs/gpt.log"
 
-"$BIN" train export --checkpoint "$WORK/ckpt/gpt" --out "$OUT" --data "$WORK/data"
+# Legs 2 and 3 of the shipped run: resumed (AdamW moments included) to 22,000 steps on the same
+# data, then to 36,000 on the full-size dataset with the robot tasks drawn more often.
+"$BIN" train gpt --data "$WORK/data" --human-vqvae "$WORK/ckpt/vq-human" \
+  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt" --steps "$GPT_LEG2_STEPS" \
+  --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 --n-head 6 --n-positions 256 \
+  --text-vocab 1024 --goal-init fixed-grid --val-every 1000 --val-per-task 32 \
+  --checkpoint-every 250 --seed "$SEED" --resume \
+  > "$WORK/logs/gpt-leg2.json" 2> "$WORK/logs/gpt-leg2.log"
+if [[ ! -f "$WORK/data-full/summary.json" ]]; then
+  "$BIN" dataset build --out "$WORK/data-full" --size full --seed 2024 --quiet > "$WORK/logs/dataset-full.json"
+fi
+"$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
+  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt" --steps "$GPT_LEG3_STEPS" \
+  --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 --n-head 6 --n-positions 256 \
+  --text-vocab 1024 --goal-init fixed-grid --val-every 1000 --val-per-task 32 \
+  --checkpoint-every 250 --seed "$SEED" --task-weight robot=3 --task-weight caption-robot=1.5 \
+  --task-weight caption-human=0.5 --resume \
+  > "$WORK/logs/gpt-leg3.json" 2> "$WORK/logs/gpt-leg3.log"
+"$BIN" train export --checkpoint "$WORK/ckpt/gpt" --out "$OUT" --data "$WORK/data-full"
 
 # The human VQ-VAE's decoder alone, fine-tuned against the heading its decoded motions drift to;
 # the encoder and codebook stay, so every motion keeps its codes and the GPT stays valid.

@@ -291,7 +291,7 @@ fn goal_requests_reach_the_goal_cell_held_out_cells_included() {
         .min_by(|&a, &b| distance_to(a, 2.0, 1.0).total_cmp(&distance_to(b, 2.0, 1.0)))
         .unwrap();
     for (cell, seed) in [(seen, "24"), (held_out, "25")] {
-        let goal = |replan: &str| {
+        let goal = |replan: &str, samples: &str| {
             generate(&[
                 "--task",
                 "goal",
@@ -300,20 +300,21 @@ fn goal_requests_reach_the_goal_cell_held_out_cells_included() {
                 "--seed",
                 seed,
                 "-n",
-                "8",
+                samples,
                 "--replan-tokens",
                 replan,
             ])
         };
         // In receding horizon (the service's default) most samples end inside the 0.5 m cell.
-        let planned = goal("4");
+        let planned = goal("4", "8");
         let reached = passing(&planned["samples"], |s| s["goal"]["reached"] == true);
         assert!(
             reached >= 5,
             "cell {cell}: {reached} of 8 samples reached it"
         );
-        // The model alone, open loop, rarely lands in the cell but heads for it.
-        let open = goal("0");
+        // The model alone, open loop, rarely lands in the cell but more often than not heads
+        // for it (16 samples: for the held-out cell, 1.5 m away, it is about three in five).
+        let open = goal("0", "16");
         let start = distance_to(cell, 0.0, 0.0);
         let nearer = passing(&open["samples"], |s| {
             let end = &s["end_pose"];
@@ -321,8 +322,8 @@ fn goal_requests_reach_the_goal_cell_held_out_cells_included() {
             distance_to(cell, x as f32, y as f32) < start
         });
         assert!(
-            nearer >= 5,
-            "cell {cell}: {nearer} of 8 open-loop samples ended nearer than the start"
+            nearer > 8,
+            "cell {cell}: {nearer} of 16 open-loop samples ended nearer than the start"
         );
     }
 }

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The commands that produced the shipped weights, in the order they ran (2026-12-16, on the
+# The commands that produced the shipped weights, in the order they ran (2026-12-16 to -21, on the
 # project's 2-core x86-64 VM; paths relative to a work directory). scripts/train-default-model.sh
 # runs the same stages; the only difference is the GPT's first leg below, which was started
 # with a longer horizon and stopped at a checkpoint.
@@ -60,6 +60,29 @@ motionglot train vqvae --embodiment human --width 64 --nb-code 256 --data data \
   --out ft/h0.005 --steps 300 --batch 32 --lr 2e-4 --warmup 20 --val-every 300 \
   --checkpoint-every 300 --log-every 100 --seed 7 > logs/vq-human-decoder.json 2> logs/vq-human-decoder.log
 cp ft/h0.005/vqvae.safetensors models/motionglot-tiny/vqvae_human.safetensors
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+
+# Leg 3 (2026-12-21, v2.3): resumed from leg 2's checkpoint (step 22,000, AdamW moments
+# included) on the full-size dataset (same generator, seed and held-out rules; 511,589 training
+# sequences), the robot tasks drawn more often: robot 3, caption-robot 1.5, caption-human 0.5,
+# the others 1 (robot 37.5 % of the draws, caption-robot 18.75 %, goal / human / answer 12.5 %
+# each, caption-human 6.25 %). Horizon 36,000 steps: learning rate 4.0e-4 at step 22,000, 1e-4 at
+# the end. The human VQ-VAE given is v2.2's (its encoder and codebook are v2.1's, so the codes
+# are the ones the GPT was trained on); the export's synonyms come from the full set's texts.
+motionglot dataset build --out data-full --size full --seed 2024 --quiet > logs/dataset-full.json
+mkdir -p leg3/vq-human
+cp ft/h0.005/{vqvae.safetensors,state.json} leg3/vq-human/
+cp -r leg2/gpt leg3/gpt        # leg 2's checkpoint: bundle, adamw.safetensors, train_state.json
+motionglot train gpt --data data-full --human-vqvae leg3/vq-human --robot-vqvae leg2/vq-robot \
+  --out leg3/gpt --steps 36000 --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 \
+  --n-head 6 --n-positions 256 --text-vocab 1024 --goal-init fixed-grid --val-every 1000 \
+  --val-per-task 32 --checkpoint-every 250 --seed 1234 \
+  --task-weight robot=3 --task-weight caption-robot=1.5 --task-weight caption-human=0.5 \
+  --resume > logs/gpt.json 2> logs/gpt-steps-22000-36000.log
+motionglot train export --checkpoint leg3/gpt --out models/motionglot-tiny --data data-full
 motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
 motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
