@@ -4,6 +4,7 @@
 use motionglot_core::engine::request::MotionInput;
 use motionglot_core::engine::sampling::SamplingParams;
 use motionglot_core::model::template::{Gait, Task};
+use motionglot_core::motion::robot::BodyVelocity;
 
 use super::{mmod_prompt_count, percent, scaled, through_robot_tokenizer, uses_held_out_phrasing};
 use crate::eval::data::spread_indices;
@@ -127,40 +128,26 @@ pub(in crate::eval) fn text_to_robot(
     let mut back_jobs = Vec::new();
     let mut back_owner = Vec::new();
     for (i, (prompt, outcome)) in prompts.iter().zip(&outcomes).enumerate() {
-        if check_program(
-            &prompt.program,
-            &prompt.spans,
-            prompt.frames,
-            &prompt.velocities,
-            cx.fps,
-        )
-        .follows
-        {
-            real_follows += 1;
-        }
-        real_follows_free += usize::from(follows_in_some_timing(
-            &prompt.program,
-            &prompt.velocities,
-            cx.fps,
-            frames_per_token,
-        ));
-        if let Some(decoded) = through_robot_tokenizer(&cx.bundle.robot, &prompt.velocities) {
-            round_trip_follows += usize::from(
-                check_program(
-                    &prompt.program,
-                    &prompt.spans,
-                    prompt.frames,
-                    &decoded,
-                    cx.fps,
-                )
-                .follows,
-            );
-            round_trip_follows_free += usize::from(follows_in_some_timing(
+        // Both rules on one motion: the span-aligned check and free timing.
+        let judge = |velocities: &[BodyVelocity]| {
+            let check = check_program(
                 &prompt.program,
-                &decoded,
+                &prompt.spans,
+                prompt.frames,
+                velocities,
                 cx.fps,
-                frames_per_token,
-            ));
+            );
+            let free =
+                follows_in_some_timing(&prompt.program, velocities, cx.fps, frames_per_token);
+            (check, free)
+        };
+        let (real, real_free) = judge(&prompt.velocities);
+        real_follows += usize::from(real.follows);
+        real_follows_free += usize::from(real_free);
+        if let Some(decoded) = through_robot_tokenizer(&cx.bundle.robot, &prompt.velocities) {
+            let (check, free) = judge(&decoded);
+            round_trip_follows += usize::from(check.follows);
+            round_trip_follows_free += usize::from(free);
         }
         real_features.push(robot_features(&prompt.velocities, cx.fps));
         let group = &mut by_phrasing[usize::from(novel_phrasing(prompt))];
@@ -172,14 +159,7 @@ pub(in crate::eval) fn text_to_robot(
             continue;
         };
         let velocities = sample.velocities.clone();
-        let check = check_program(
-            &prompt.program,
-            &prompt.spans,
-            prompt.frames,
-            &velocities,
-            cx.fps,
-        );
-        let free = follows_in_some_timing(&prompt.program, &velocities, cx.fps, frames_per_token);
+        let (check, free) = judge(&velocities);
         follows += usize::from(check.follows);
         for step in &check.steps {
             by_step.entry(step.step).or_default().add(step);
