@@ -259,6 +259,25 @@ fn held_out_words_the_model_never_read_are_read_as_synonyms() {
         n >= 6,
         "\"side-step to the left\" went left in {n} of 8 samples"
     );
+    // Written as two words, the compound is read the same way; the model alone turns instead
+    // of stepping sideways.
+    let sideways = |s: &Value| {
+        let end = &s["end_pose"];
+        end["y"].as_f64().unwrap() > 0.3 && end["heading"].as_f64().unwrap().abs() < 0.5
+    };
+    let n = passing(&robot_samples("side step to the left", "41"), sideways);
+    assert!(
+        n >= 6,
+        "\"side step to the left\" stepped left in {n} of 8 samples"
+    );
+    let alone = passing(
+        &robot_samples_as_written("side step to the left", "41"),
+        sideways,
+    );
+    assert!(
+        alone < n,
+        "\"side step to the left\" stepped left in {alone} of 8 samples without synonyms"
+    );
     for (text, seed) in [
         ("cheerfully walk forward", "32"),
         ("merrily walk forward", "33"),
