@@ -87,6 +87,10 @@ pub struct EvalArgs {
     /// Write the markdown report here instead of stdout.
     #[arg(long)]
     out_md: Option<PathBuf>,
+    /// Also write one JSON line per text-to-robot prompt here: the command, how the model read
+    /// it, the program, and what its sample did at each step (to see where it fails).
+    #[arg(long)]
+    out_robot_samples: Option<PathBuf>,
     /// No progress on stderr.
     #[arg(long)]
     quiet: bool,
@@ -150,10 +154,22 @@ fn execute(args: EvalArgs, out: &mut impl Write) -> anyhow::Result<()> {
         let json = serde_json::to_string_pretty(&report)? + "\n";
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
     }
+    if let Some(path) = &args.out_robot_samples {
+        write_json_lines(path, &report.text_to_robot.per_prompt)?;
+    }
     serde_json::to_writer(&mut *out, &report)?;
     writeln!(out)?;
     out.flush()?;
     Ok(())
+}
+
+fn write_json_lines<T: serde::Serialize>(path: &std::path::Path, rows: &[T]) -> anyhow::Result<()> {
+    let mut text = String::new();
+    for row in rows {
+        text += &serde_json::to_string(row)?;
+        text.push('\n');
+    }
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]
@@ -191,8 +207,10 @@ mod tests {
         };
         motionglot_lab::data::build_dataset(&options, &data, false).unwrap();
         let (json, md) = (dir.path().join("r.json"), dir.path().join("r.md"));
+        let robot_samples = dir.path().join("robot.jsonl");
         let s = |p: &std::path::Path| p.to_str().unwrap().to_owned();
         let (b, d, j, m) = (s(&bundle), s(&data), s(&json), s(&md));
+        let r = s(&robot_samples);
         let args = parse(&[
             "--bundle",
             &b,
@@ -216,6 +234,8 @@ mod tests {
             &j,
             "--out-md",
             &m,
+            "--out-robot-samples",
+            &r,
             "--quiet",
         ]);
         let mut stdout = Vec::new();
@@ -251,6 +271,30 @@ mod tests {
         }
         let markdown = std::fs::read_to_string(&md).unwrap();
         assert!(markdown.contains("| Text → robot | Direction adherence % ↑ |"));
+        // One line per prompt, each with its program and either a judged sample or an error;
+        // the report's adherence counts the lines whose sample follows.
+        let lines: Vec<serde_json::Value> = std::fs::read_to_string(&robot_samples)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), 2);
+        let mut follows = 0;
+        for line in &lines {
+            assert!(!line["text"].as_str().unwrap().is_empty());
+            let program_steps = line["program"]["steps"].as_array().unwrap().len();
+            match line["sample"].as_object() {
+                Some(sample) => {
+                    assert_eq!(sample["steps"].as_array().unwrap().len(), program_steps);
+                    follows += usize::from(sample["follows"].as_bool().unwrap());
+                }
+                None => assert!(line["error"].is_string()),
+            }
+        }
+        let adherence = report["text_to_robot"]["direction_adherence"]
+            .as_f64()
+            .unwrap();
+        assert!((adherence - 50.0 * follows as f64).abs() < 1e-9);
     }
 
     #[test]

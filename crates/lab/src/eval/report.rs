@@ -127,6 +127,37 @@ pub struct TextToRobotReport {
     pub mmod: Option<f64>,
     pub mmod_prompts: usize,
     pub mmod_samples: usize,
+    /// What each prompt asked and what its sample did, for `eval --out-robot-samples`; not in
+    /// the report itself.
+    #[serde(skip)]
+    pub per_prompt: Vec<RobotPromptResult>,
+}
+
+/// One text-to-robot prompt of the evaluation: the command, how the model read it, and what
+/// its sample did against each step of the program.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RobotPromptResult {
+    pub id: String,
+    pub text: String,
+    /// The text after the bundle's synonyms (the same as `text` when none applied).
+    pub read_as: String,
+    /// What makes the prompt novel: `transition:<from>><to>`, `template:<id>`.
+    pub held_out: Vec<String>,
+    pub program: crate::data::RobotProgram,
+    /// None when no sample came back (`error` says why).
+    pub sample: Option<RobotSampleResult>,
+    pub error: Option<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RobotSampleResult {
+    pub follows: bool,
+    pub follows_free_timing: bool,
+    pub gait: Option<String>,
+    pub duration_s: f64,
+    pub steps: Vec<super::robot_checks::StepCheck>,
+    /// The model's caption of its own motion.
+    pub back_translation: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -12,7 +12,8 @@ use crate::eval::metrics::{corpus_bleu, corpus_rouge_l, mmod, tokenize, Standard
 use std::collections::BTreeMap;
 
 use crate::eval::report::{
-    AdherenceGroup, GaitReport, LengthAdherence, StepAdherence, TextToRobotReport,
+    AdherenceGroup, GaitReport, LengthAdherence, RobotPromptResult, RobotSampleResult,
+    StepAdherence, TextToRobotReport,
 };
 use crate::eval::robot_checks::{check_program, follows_in_some_timing, robot_features, StepCheck};
 use crate::eval::runner::{Job, Outcome, Prompt, Sample};
@@ -127,6 +128,22 @@ pub(in crate::eval) fn text_to_robot(
     let mut real_features = Vec::new();
     let mut back_jobs = Vec::new();
     let mut back_owner = Vec::new();
+    let mut per_prompt: Vec<RobotPromptResult> = prompts
+        .iter()
+        .zip(&outcomes)
+        .map(|(prompt, outcome)| {
+            let text = text(prompt);
+            RobotPromptResult {
+                id: prompt.id.clone(),
+                read_as: cx.bundle.synonyms.rewrite(&text).text,
+                text,
+                held_out: prompt.held_out.clone(),
+                program: prompt.program.clone(),
+                sample: None,
+                error: outcome.as_ref().err().cloned(),
+            }
+        })
+        .collect();
     for (i, (prompt, outcome)) in prompts.iter().zip(&outcomes).enumerate() {
         // Both rules on one motion: the span-aligned check and free timing.
         let judge = |velocities: &[BodyVelocity]| {
@@ -160,6 +177,14 @@ pub(in crate::eval) fn text_to_robot(
         };
         let velocities = sample.velocities.clone();
         let (check, free) = judge(&velocities);
+        per_prompt[i].sample = Some(RobotSampleResult {
+            follows: check.follows,
+            follows_free_timing: free,
+            gait: sample.gait.map(|g| g.name().to_owned()),
+            duration_s: f64::from(sample.duration_s),
+            steps: check.steps.clone(),
+            back_translation: String::new(),
+        });
         follows += usize::from(check.follows);
         for step in &check.steps {
             by_step.entry(step.step).or_default().add(step);
@@ -194,6 +219,9 @@ pub(in crate::eval) fn text_to_robot(
         .zip(cx.run(&back_jobs, "back-translation"))
     {
         if let Some(Ok(Sample::Caption(c))) = out.pop() {
+            if let Some(sample) = &mut per_prompt[owner].sample {
+                sample.back_translation.clone_from(&c.text);
+            }
             back_text[owner] = c.text;
         }
     }
@@ -270,6 +298,7 @@ pub(in crate::eval) fn text_to_robot(
         mmod: mmod(&groups),
         mmod_prompts,
         mmod_samples: cx.options.mmod_samples,
+        per_prompt,
     };
     let gait = GaitReport {
         samples: n,
