@@ -20,6 +20,7 @@ use motionglot_lab::data::{load_samples, HumanSample, QuestionSample, RobotSampl
 use motionglot_lab::train::corpus::{
     self, corpus_texts, motion_tokenizer, task_sequences, train_bpe,
 };
+use motionglot_lab::train::distractors::Distractors;
 use motionglot_lab::train::gpt::{self, GoalInit, GptSetup, GptTrainOptions};
 use motionglot_lab::train::vqvae::{self, MotionSet, VqTrainOptions};
 
@@ -176,8 +177,24 @@ pub struct GptArgs {
     /// not named weighs 1).
     #[arg(long = "task-weight", value_parser = parse_task_weight)]
     task_weights: Vec<(String, f64)>,
+    /// Share of the training text-to-robot and text-to-human prompts that also appear with one
+    /// or two words of the other embodiment's texts inserted (the same motion), so that the
+    /// model learns to pass over words that are not part of a command (0: none).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
+    distractor_share: f64,
     #[arg(long)]
     quiet: bool,
+}
+
+fn parse_share(arg: &str) -> Result<f64, String> {
+    let share: f64 = arg
+        .trim()
+        .parse()
+        .map_err(|_| format!("{arg:?} is not a number"))?;
+    if !(0.0..=1.0).contains(&share) {
+        return Err(format!("{arg:?}: a share lies between 0 and 1"));
+    }
+    Ok(share)
 }
 
 fn parse_task_weight(arg: &str) -> Result<(String, f64), String> {
@@ -354,6 +371,23 @@ fn train_gpt(args: GptArgs) -> anyhow::Result<()> {
     let human_tok = motion_tokenizer(&human.config, &human.tensors)?;
     let robot_tok = motion_tokenizer(&robot.config, &robot.tensors)?;
     let max_len = config.gpt.n_positions;
+    let distractors = if args.distractor_share > 0.0 {
+        let (robot_texts, human_texts) = corpus::train_texts_by_domain(&args.data)?;
+        Some(Distractors::from_texts(
+            &robot_texts,
+            &human_texts,
+            args.distractor_share,
+        ))
+    } else {
+        None
+    };
+    if let (Some(d), false) = (&distractors, args.quiet) {
+        eprintln!(
+            "distractors: {} words for robot prompts, {} for human prompts",
+            d.for_robot.len(),
+            d.for_human.len()
+        );
+    }
     let (train, train_stats) = task_sequences(
         &args.data,
         Split::Train,
@@ -362,6 +396,7 @@ fn train_gpt(args: GptArgs) -> anyhow::Result<()> {
         &human_tok,
         &robot_tok,
         max_len,
+        distractors.as_ref().map(|d| (d, args.seed)),
     )
     .context("building the training sequences")?;
     let (val, _) = task_sequences(
@@ -372,13 +407,16 @@ fn train_gpt(args: GptArgs) -> anyhow::Result<()> {
         &human_tok,
         &robot_tok,
         max_len,
+        None,
     )
     .context("building the validation sequences")?;
     if !args.quiet {
         eprintln!(
-            "corpus: {} training sequences {} (dropped: {} too long, {} too short), {} validation",
+            "corpus: {} training sequences {} ({} with distractors; dropped: {} too long, {} too \
+             short), {} validation",
             train.len(),
             serde_json::to_string(&train_stats.per_task)?,
+            train_stats.distracted,
             train_stats.too_long,
             train_stats.too_short,
             val.len()

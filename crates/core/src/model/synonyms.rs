@@ -127,6 +127,10 @@ impl Synonyms {
             };
             out.push_str(&text[copied..start]);
             let word = &text[start..end];
+            if i > 0 && joined_by_spaces(text, &spans[i - 1..=i]) {
+                let (a, b) = spans[i - 1];
+                agree_article(&mut out, b - a, word, read_as);
+            }
             out.push_str(&with_case_of(word, read_as));
             replacements.push(Replacement {
                 word: word.to_string(),
@@ -203,6 +207,34 @@ fn normalise(phrase: &str) -> String {
         .to_lowercase()
 }
 
+/// The indefinite article by the spelling rule: "an" before a vowel letter.
+fn article_for(word: &str) -> &'static str {
+    match word.chars().next().map(|c| c.to_ascii_lowercase()) {
+        Some('a' | 'e' | 'i' | 'o' | 'u') => "an",
+        _ => "a",
+    }
+}
+
+/// When `out` ends with an "a" / "an" of `article_len` bytes (then spaces) that agreed with
+/// `word`, makes it agree with `replacement` ("an elated mood" -> "a happy mood"); an article
+/// that did not follow the spelling rule ("an hour") is left as written.
+fn agree_article(out: &mut String, article_len: usize, word: &str, replacement: &str) {
+    let body = out.trim_end_matches(' ');
+    let Some(start) = body.len().checked_sub(article_len) else {
+        return;
+    };
+    let article = &body[start..];
+    let wanted = article_for(replacement);
+    if !article.eq_ignore_ascii_case(article_for(word)) || article.eq_ignore_ascii_case(wanted) {
+        return;
+    }
+    let spaces = out[body.len()..].to_string();
+    let replaced = with_case_of(article, wanted);
+    out.truncate(start);
+    out.push_str(&replaced);
+    out.push_str(&spaces);
+}
+
 fn with_case_of(original: &str, replacement: &str) -> String {
     let mut chars = replacement.chars();
     match (original.chars().next(), chars.next()) {
@@ -243,6 +275,22 @@ mod tests {
                 ("rearward", "backward")
             ]
         );
+    }
+
+    #[test]
+    fn an_article_follows_its_replaced_word() {
+        let t = Synonyms::new([
+            ("elated", "happy"),
+            ("gleeful", "excited"),
+            ("hour", "minute"),
+        ]);
+        assert_eq!(t.rewrite("in an elated mood").text, "in a happy mood");
+        assert_eq!(t.rewrite("An elated dog").text, "A happy dog");
+        assert_eq!(t.rewrite("a gleeful trot").text, "an excited trot");
+        // Articles that did not follow the spelling rule, and other words, stay as written.
+        assert_eq!(t.rewrite("for an hour").text, "for an minute");
+        assert_eq!(t.rewrite("banana elated").text, "banana happy");
+        assert_eq!(t.rewrite("an, elated").text, "an, happy");
     }
 
     #[test]

@@ -23,12 +23,15 @@ use tokenizers::models::TrainerWrapper;
 use tokenizers::pre_tokenizers::byte_level::ByteLevel;
 use tokenizers::{AddedToken, Tokenizer};
 
+use super::distractors::Distractors;
 use crate::data::{load_samples, GoalSample, HumanSample, QuestionSample, RobotSample, Split};
 use motionglot_core::model::bundle::{MotionTokenizer, MEAN_KEY, STD_KEY};
 use motionglot_core::model::template::{Gait, Task, TaskInput, TaskPrefixes, Template};
 use motionglot_core::model::tokenizer::{TextCodec, END_OF_TEXT};
 use motionglot_core::model::vqvae::{Normalizer, VqVae, VqVaeConfig};
 use motionglot_core::motion::robot::velocities_to_flat;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 /// One training sequence: `ids[..prompt_len]` is the prompt, the rest the answer.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -45,21 +48,27 @@ pub fn corpus_texts(data: &Path, prefixes: &TaskPrefixes) -> anyhow::Result<Vec<
         .iter()
         .map(|&t| prefixes.get(t).to_string())
         .collect();
-    let robot: Vec<RobotSample> = load_samples(data, Split::Train)?;
-    texts.extend(
-        robot
-            .iter()
-            .flat_map(|s| s.captions.iter().map(|c| c.text.clone())),
-    );
-    let human: Vec<HumanSample> = load_samples(data, Split::Train)?;
-    texts.extend(
-        human
-            .iter()
-            .flat_map(|s| s.captions.iter().map(|c| c.text.clone())),
-    );
-    let questions: Vec<QuestionSample> = load_samples(data, Split::Train)?;
-    texts.extend(questions.iter().map(|s| s.question.clone()));
+    let (robot, human) = train_texts_by_domain(data)?;
+    texts.extend(robot);
+    texts.extend(human);
     Ok(texts)
+}
+
+/// The train split's robot captions, and its human captions and questions.
+pub fn train_texts_by_domain(data: &Path) -> anyhow::Result<(Vec<String>, Vec<String>)> {
+    let robot: Vec<RobotSample> = load_samples(data, Split::Train)?;
+    let robot = robot
+        .into_iter()
+        .flat_map(|s| s.captions.into_iter().map(|c| c.text))
+        .collect();
+    let human: Vec<HumanSample> = load_samples(data, Split::Train)?;
+    let mut human: Vec<String> = human
+        .into_iter()
+        .flat_map(|s| s.captions.into_iter().map(|c| c.text))
+        .collect();
+    let questions: Vec<QuestionSample> = load_samples(data, Split::Train)?;
+    human.extend(questions.into_iter().map(|s| s.question));
+    Ok((robot, human))
 }
 
 /// Trains a byte-level BPE of about `vocab_size` ids (256 byte tokens + merges; fewer when
@@ -128,9 +137,13 @@ pub struct CorpusStats {
     pub too_long: usize,
     /// Motions too short to give one code (dropped).
     pub too_short: usize,
+    /// Extra text-to-motion sequences whose prompt has distractor words inserted.
+    pub distracted: usize,
 }
 
-/// The sequences of all six tasks for one split.
+/// The sequences of all six tasks for one split; with `distractors`, also a distracted copy
+/// of some text-to-robot and text-to-human prompts (the same answer), drawn from `seed`.
+#[allow(clippy::too_many_arguments)]
 pub fn task_sequences(
     data: &Path,
     split: Split,
@@ -139,7 +152,12 @@ pub fn task_sequences(
     human: &MotionTokenizer,
     robot: &MotionTokenizer,
     max_len: usize,
+    distractors: Option<(&Distractors, u64)>,
 ) -> anyhow::Result<(Vec<Sequence>, CorpusStats)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(distractors.map_or(0, |(_, seed)| seed));
+    let mut distracted = |text: &str, pool: fn(&Distractors) -> &[String]| {
+        distractors.and_then(|(d, _)| d.distract(text, pool(d), &mut rng))
+    };
     let mut out = Vec::new();
     let mut stats = CorpusStats::default();
     let mut push = |task: Task, prompt: Vec<u32>, answer: Vec<u32>, stats: &mut CorpusStats| {
@@ -197,6 +215,11 @@ pub fn task_sequences(
             )?;
             let mut answer = vec![template.gait_token(gait)];
             answer.extend(robot_ids(&codes));
+            if let Some(text) = distracted(&caption.text, |d| &d.for_robot) {
+                let prompt = template.prompt(codec, Task::Robot, &TaskInput::Text(text), None)?;
+                push(Task::Robot, prompt, answer.clone(), &mut stats);
+                stats.distracted += 1;
+            }
             push(Task::Robot, prompt, answer, &mut stats);
             let prompt = template.prompt(
                 codec,
@@ -248,6 +271,11 @@ pub fn task_sequences(
                 &TaskInput::Text(caption.text.clone()),
                 None,
             )?;
+            if let Some(text) = distracted(&caption.text, |d| &d.for_human) {
+                let prompt = template.prompt(codec, Task::Human, &TaskInput::Text(text), None)?;
+                push(Task::Human, prompt, human_ids(&codes), &mut stats);
+                stats.distracted += 1;
+            }
             push(Task::Human, prompt, human_ids(&codes), &mut stats);
             let prompt = template.prompt(
                 codec,

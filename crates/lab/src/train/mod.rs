@@ -9,6 +9,7 @@
 //! scheduling of the math kernels.
 
 pub mod corpus;
+pub mod distractors;
 pub mod fast_gpt;
 pub mod gpt;
 pub mod vqvae;
