@@ -178,8 +178,9 @@ pub struct GptArgs {
     #[arg(long = "task-weight", value_parser = parse_task_weight)]
     task_weights: Vec<(String, f64)>,
     /// Share of the training text-to-robot and text-to-human prompts that also appear with one
-    /// or two words of the other embodiment's texts inserted (the same motion), so that the
-    /// model learns to pass over words that are not part of a command (0: none).
+    /// or two nouns of things inserted (WordNet artifacts, foods, animals, ... that no training
+    /// text uses; the same motion), so that the model learns to pass over words that say
+    /// nothing about motion (0: none).
     #[arg(long, default_value_t = 0.0, value_parser = parse_share)]
     distractor_share: f64,
     #[arg(long)]
@@ -372,21 +373,16 @@ fn train_gpt(args: GptArgs) -> anyhow::Result<()> {
     let robot_tok = motion_tokenizer(&robot.config, &robot.tensors)?;
     let max_len = config.gpt.n_positions;
     let distractors = if args.distractor_share > 0.0 {
-        let (robot_texts, human_texts) = corpus::train_texts_by_domain(&args.data)?;
-        Some(Distractors::from_texts(
-            &robot_texts,
-            &human_texts,
+        let texts = corpus_texts(&args.data, &config.prefixes)?;
+        Some(Distractors::excluding_words_of(
+            &texts,
             args.distractor_share,
         ))
     } else {
         None
     };
     if let (Some(d), false) = (&distractors, args.quiet) {
-        eprintln!(
-            "distractors: {} words for robot prompts, {} for human prompts",
-            d.for_robot.len(),
-            d.for_human.len()
-        );
+        eprintln!("distractors: {} words", d.words.len());
     }
     let (train, train_stats) = task_sequences(
         &args.data,

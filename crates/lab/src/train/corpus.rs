@@ -48,27 +48,21 @@ pub fn corpus_texts(data: &Path, prefixes: &TaskPrefixes) -> anyhow::Result<Vec<
         .iter()
         .map(|&t| prefixes.get(t).to_string())
         .collect();
-    let (robot, human) = train_texts_by_domain(data)?;
-    texts.extend(robot);
-    texts.extend(human);
-    Ok(texts)
-}
-
-/// The train split's robot captions, and its human captions and questions.
-pub fn train_texts_by_domain(data: &Path) -> anyhow::Result<(Vec<String>, Vec<String>)> {
     let robot: Vec<RobotSample> = load_samples(data, Split::Train)?;
-    let robot = robot
-        .into_iter()
-        .flat_map(|s| s.captions.into_iter().map(|c| c.text))
-        .collect();
+    texts.extend(
+        robot
+            .iter()
+            .flat_map(|s| s.captions.iter().map(|c| c.text.clone())),
+    );
     let human: Vec<HumanSample> = load_samples(data, Split::Train)?;
-    let mut human: Vec<String> = human
-        .into_iter()
-        .flat_map(|s| s.captions.into_iter().map(|c| c.text))
-        .collect();
+    texts.extend(
+        human
+            .iter()
+            .flat_map(|s| s.captions.iter().map(|c| c.text.clone())),
+    );
     let questions: Vec<QuestionSample> = load_samples(data, Split::Train)?;
-    human.extend(questions.into_iter().map(|s| s.question));
-    Ok((robot, human))
+    texts.extend(questions.iter().map(|s| s.question.clone()));
+    Ok(texts)
 }
 
 /// Trains a byte-level BPE of about `vocab_size` ids (256 byte tokens + merges; fewer when
@@ -155,9 +149,7 @@ pub fn task_sequences(
     distractors: Option<(&Distractors, u64)>,
 ) -> anyhow::Result<(Vec<Sequence>, CorpusStats)> {
     let mut rng = ChaCha8Rng::seed_from_u64(distractors.map_or(0, |(_, seed)| seed));
-    let mut distracted = |text: &str, pool: fn(&Distractors) -> &[String]| {
-        distractors.and_then(|(d, _)| d.distract(text, pool(d), &mut rng))
-    };
+    let mut distracted = |text: &str| distractors.and_then(|(d, _)| d.distract(text, &mut rng));
     let mut out = Vec::new();
     let mut stats = CorpusStats::default();
     let mut push = |task: Task, prompt: Vec<u32>, answer: Vec<u32>, stats: &mut CorpusStats| {
@@ -215,7 +207,7 @@ pub fn task_sequences(
             )?;
             let mut answer = vec![template.gait_token(gait)];
             answer.extend(robot_ids(&codes));
-            if let Some(text) = distracted(&caption.text, |d| &d.for_robot) {
+            if let Some(text) = distracted(&caption.text) {
                 let prompt = template.prompt(codec, Task::Robot, &TaskInput::Text(text), None)?;
                 push(Task::Robot, prompt, answer.clone(), &mut stats);
                 stats.distracted += 1;
@@ -271,7 +263,7 @@ pub fn task_sequences(
                 &TaskInput::Text(caption.text.clone()),
                 None,
             )?;
-            if let Some(text) = distracted(&caption.text, |d| &d.for_human) {
+            if let Some(text) = distracted(&caption.text) {
                 let prompt = template.prompt(codec, Task::Human, &TaskInput::Text(text), None)?;
                 push(Task::Human, prompt, human_ids(&codes), &mut stats);
                 stats.distracted += 1;

@@ -1,14 +1,13 @@
 //! Distractor words for the text-to-motion prompts of the corpus.
 //!
 //! A from-scratch model of a synthetic grammar learns that every word of a command matters,
-//! so a politeness formula or a filler it never saw ("would you kindly ...") pulls its motion
-//! off course. Extra copies of some training prompts with a word or two of the *other*
-//! embodiment's texts inserted (a robot command with "hands" or "person" in it, a human
-//! caption with "quadruped" or "degrees") teach it that words outside the command's own
-//! vocabulary carry no motion. Only words that the other domain never uses are drawn, and none
-//! that shares its first letters with a word of the prompt's own domain ("walks" is not
-//! inserted into robot commands, which say "walking"), so a copy never says something its
-//! motion does not do. Everything is drawn from the train split; test-only words never enter.
+//! so a word it never saw pulls its motion off course. Extra copies of some training prompts
+//! with a word or two inserted that cannot say anything about motion teach it to pass over
+//! such words. The words are WordNet's nouns of things (`crates/lab/data/lexicon/
+//! distractors.tsv`, derived by `scripts/lexicon/distractors.py`: every sense an artifact,
+//! animal, food, plant or substance, and no verb, adjective or adverb reading: "banana",
+//! "lamp", "railway"), minus any word of the training texts and any word sharing its first
+//! letters with one, so that a copy never says something its motion does not do.
 
 use std::collections::BTreeSet;
 
@@ -16,58 +15,58 @@ use motionglot_core::model::synonyms::words;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
+const DISTRACTORS_TSV: &str = include_str!("../../data/lexicon/distractors.tsv");
+
 /// Letters two words may share at their start before one counts as a form of the other.
 const STEM_LETTERS: usize = 4;
 
-/// The two pools and how often a prompt gets a distracted copy.
+/// The pool of words and how often a prompt gets a distracted copy.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Distractors {
-    /// Words for robot prompts (from the human texts only).
-    pub for_robot: Vec<String>,
-    /// Words for human prompts (from the robot texts only).
-    pub for_human: Vec<String>,
+    pub words: Vec<String>,
     /// Share of the prompts that get one extra, distracted copy.
     pub share: f64,
-}
-
-fn lowercase_words(texts: &[String]) -> BTreeSet<String> {
-    texts
-        .iter()
-        .flat_map(|t| words(t).map(move |(a, b)| t[a..b].to_lowercase()))
-        .collect()
 }
 
 fn stem(word: &str) -> String {
     word.chars().take(STEM_LETTERS).collect()
 }
 
-/// Words of `source` that are no word of `own` and share no stem with one.
-fn foreign_words(source: &BTreeSet<String>, own: &BTreeSet<String>) -> Vec<String> {
-    let own_stems: BTreeSet<String> = own.iter().map(|w| stem(w)).collect();
-    source
-        .iter()
-        .filter(|w| w.chars().count() >= 3 && w.chars().all(|c| c.is_ascii_alphabetic()))
-        .filter(|w| !own.contains(*w) && !own_stems.contains(&stem(w)))
-        .cloned()
-        .collect()
+/// The words of the shipped table (its first column).
+fn table_words() -> impl Iterator<Item = &'static str> {
+    DISTRACTORS_TSV
+        .lines()
+        .skip(1)
+        .filter_map(|line| line.split('\t').next())
 }
 
 impl Distractors {
-    /// Pools from the training texts of each domain (robot captions; human captions and
-    /// questions).
-    pub fn from_texts(robot_texts: &[String], human_texts: &[String], share: f64) -> Self {
-        let (robot, human) = (lowercase_words(robot_texts), lowercase_words(human_texts));
-        Self {
-            for_robot: foreign_words(&human, &robot),
-            for_human: foreign_words(&robot, &human),
-            share,
-        }
+    /// The table's words that no text of `texts` uses, nor a form of one.
+    pub fn excluding_words_of(texts: &[String], share: f64) -> Self {
+        Self::from_words(table_words(), texts, share)
     }
 
-    /// A copy of `text` with one or two words of `pool` inserted between its words, or None
-    /// for the prompts that get no copy (or when the pool is empty).
-    pub fn distract(&self, text: &str, pool: &[String], rng: &mut ChaCha8Rng) -> Option<String> {
-        if pool.is_empty() || rng.random::<f64>() >= self.share {
+    fn from_words<'a>(
+        candidates: impl Iterator<Item = &'a str>,
+        texts: &[String],
+        share: f64,
+    ) -> Self {
+        let used: BTreeSet<String> = texts
+            .iter()
+            .flat_map(|t| words(t).map(move |(a, b)| t[a..b].to_lowercase()))
+            .collect();
+        let used_stems: BTreeSet<String> = used.iter().map(|w| stem(w)).collect();
+        let words = candidates
+            .filter(|w| !used.contains(*w) && !used_stems.contains(&stem(w)))
+            .map(str::to_owned)
+            .collect();
+        Self { words, share }
+    }
+
+    /// A copy of `text` with one or two of the words inserted between its words, or None for
+    /// the prompts that get no copy (or when there are no words).
+    pub fn distract(&self, text: &str, rng: &mut ChaCha8Rng) -> Option<String> {
+        if self.words.is_empty() || rng.random::<f64>() >= self.share {
             return None;
         }
         // Between words at their spaces (punctuation stays with its word), and at either end.
@@ -79,7 +78,10 @@ impl Distractors {
         let mut inserts: Vec<(usize, &str)> = (0..count)
             .map(|_| {
                 let gap = gaps[rng.random_range(0..gaps.len())];
-                (gap, pool[rng.random_range(0..pool.len())].as_str())
+                (
+                    gap,
+                    self.words[rng.random_range(0..self.words.len())].as_str(),
+                )
             })
             .collect();
         inserts.sort();
@@ -111,54 +113,67 @@ mod tests {
     }
 
     #[test]
-    fn pools_hold_only_words_the_other_domain_never_uses() {
-        let robot = texts(&[
-            "the robot dog is walking forward 2 meters and turns around",
-            "turn left slowly",
-        ]);
-        let human = texts(&[
-            "a person walks forward and waves the left hand",
-            "turn around",
-        ]);
-        let d = Distractors::from_texts(&robot, &human, 0.5);
-        // "walks" shares "walk" with "walking"; "left", "forward", "turn" are in both.
-        assert_eq!(d.for_robot, ["hand", "person", "waves"]);
-        assert_eq!(d.for_human, ["dog", "meters", "robot", "slowly"]);
+    fn the_table_holds_nouns_of_things_only() {
+        let table: BTreeSet<&str> = table_words().collect();
+        assert!(table.len() > 500, "{}", table.len());
+        for thing in ["banana", "lamp", "railway"] {
+            assert!(table.contains(thing), "{thing}");
+        }
+        // Words with a motion, direction, time or mood reading are not things.
+        for word in [
+            "walk", "left", "back", "minute", "happy", "door", "turn", "spin",
+        ] {
+            assert!(!table.contains(word), "{word}");
+        }
+    }
+
+    #[test]
+    fn words_of_the_training_texts_and_their_forms_are_left_out() {
+        let used = texts(&["the robot walks past the lamps", "a person eats"]);
+        let d = Distractors::from_words(
+            ["lamp", "banana", "walkway", "person", "railway"].into_iter(),
+            &used,
+            0.5,
+        );
+        // "lamp" is a form of "lamps", "walkway" shares "walk" with "walks".
+        assert_eq!(d.words, ["banana", "railway"]);
     }
 
     #[test]
     fn a_copy_keeps_every_word_of_the_prompt_in_order() {
         let d = Distractors {
-            for_robot: texts(&["person", "hands"]),
-            for_human: Vec::new(),
+            words: texts(&["banana", "lamp"]),
             share: 1.0,
         };
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let prompt = "walk forward, then turn left";
         for _ in 0..50 {
-            let copy = d.distract(prompt, &d.for_robot, &mut rng).unwrap();
+            let copy = d.distract(prompt, &mut rng).unwrap();
             let kept: Vec<&str> = copy
                 .split_whitespace()
-                .filter(|w| !["person", "hands"].contains(w))
+                .filter(|w| !["banana", "lamp"].contains(w))
                 .collect();
             assert_eq!(kept.join(" "), prompt, "{copy}");
             let added = copy.split_whitespace().count() - prompt.split_whitespace().count();
             assert!((1..=2).contains(&added), "{copy}");
             assert!(!copy.contains("  ") && !copy.starts_with(' '), "{copy:?}");
         }
-        assert_eq!(d.distract(prompt, &d.for_human, &mut rng), None);
+        let none = Distractors {
+            words: Vec::new(),
+            share: 1.0,
+        };
+        assert_eq!(none.distract(prompt, &mut rng), None);
     }
 
     #[test]
     fn the_share_sets_how_many_prompts_get_a_copy() {
         let d = Distractors {
-            for_robot: texts(&["person"]),
-            for_human: Vec::new(),
+            words: texts(&["banana"]),
             share: 0.25,
         };
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let copies = (0..4000)
-            .filter(|_| d.distract("walk forward", &d.for_robot, &mut rng).is_some())
+            .filter(|_| d.distract("walk forward", &mut rng).is_some())
             .count();
         assert!((900..1100).contains(&copies), "{copies}");
     }
