@@ -328,4 +328,61 @@ mod tests {
         assert_eq!(codec.token_to_id("<eop>"), Some(layout.control.eop.id));
         assert!(train_bpe(&texts, 10).is_err());
     }
+
+    /// With distractors (here every prompt), each text-to-robot and text-to-human prompt
+    /// comes twice, with one or two table words inserted and as written, with the same answer;
+    /// the captioning tasks are untouched.
+    #[test]
+    fn distracted_copies_repeat_the_answer_of_their_prompt() {
+        use crate::data::{build_dataset, DatasetOptions, DatasetSize};
+        use motionglot_core::model::presets::{random_bundle, Preset};
+        let dir = tempfile::tempdir().unwrap();
+        let options = DatasetOptions {
+            seed: 3,
+            size: DatasetSize::Tiny,
+        };
+        build_dataset(&options, dir.path(), false).unwrap();
+        let bundle_dir = dir.path().join("bundle");
+        random_bundle(Preset::Tiny, 1)
+            .unwrap()
+            .write(&bundle_dir)
+            .unwrap();
+        let bundle =
+            motionglot_core::model::bundle::ModelBundle::load(&bundle_dir, &Device::Cpu).unwrap();
+        let texts = corpus_texts(dir.path(), &bundle.config.prefixes).unwrap();
+        let distractors = Distractors::excluding_words_of(&texts, 1.0);
+        let (seqs, stats) = task_sequences(
+            dir.path(),
+            Split::Train,
+            &bundle.template,
+            &bundle.text,
+            &bundle.human,
+            &bundle.robot,
+            10_000,
+            Some((&distractors, 7)),
+        )
+        .unwrap();
+        let count = |task: Task| seqs.iter().filter(|s| s.task == task).count();
+        let captions = count(Task::CaptionRobot) + count(Task::CaptionHuman);
+        assert!(count(Task::CaptionRobot) > 0 && count(Task::CaptionHuman) > 0);
+        assert_eq!(count(Task::Robot), 2 * count(Task::CaptionRobot));
+        assert_eq!(count(Task::Human), 2 * count(Task::CaptionHuman));
+        assert_eq!(stats.distracted, captions);
+        // Each copy comes right before its original (captions and their captioning sequences
+        // alternate otherwise): same task and answer, a longer prompt.
+        let mut copies = 0;
+        for pair in seqs.windows(2) {
+            let (copy, original) = (&pair[0], &pair[1]);
+            if copy.task != original.task || !matches!(copy.task, Task::Robot | Task::Human) {
+                continue;
+            }
+            assert_eq!(
+                copy.ids[copy.prompt_len..],
+                original.ids[original.prompt_len..]
+            );
+            assert!(copy.prompt_len > original.prompt_len);
+            copies += 1;
+        }
+        assert_eq!(copies, captions);
+    }
 }
