@@ -87,3 +87,20 @@ motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-tes
 motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+
+# Leg 4 (2026-12-21, v2.4): leg 3's final checkpoint (step 36,000, moments included) trained on to
+# 56,000 with the same data, draw weights and seed: learning rate 3.6e-4 at step 36,000, 1e-4 at
+# the end. Stopped once at step 48,075 and resumed (the same command) from its step-48,000
+# checkpoint.
+mkdir -p leg4 && cp -r leg3/gpt leg4/gpt
+motionglot train gpt --data data-full --human-vqvae leg3/vq-human --robot-vqvae leg2/vq-robot \
+  --out leg4/gpt --steps 56000 --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 \
+  --n-head 6 --n-positions 256 --text-vocab 1024 --goal-init fixed-grid --val-every 1000 \
+  --val-per-task 32 --checkpoint-every 250 --seed 1234 \
+  --task-weight robot=3 --task-weight caption-robot=1.5 --task-weight caption-human=0.5 \
+  --resume > logs/gpt.json 2> logs/gpt-steps-36000-56000.log
+motionglot train export --checkpoint leg4/gpt --out models/motionglot-tiny --data data-full
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
