@@ -152,6 +152,7 @@ pub fn task_sequences(
     let mut distracted = |text: &str| distractors.and_then(|(d, _)| d.distract(text, &mut rng));
     let mut out = Vec::new();
     let mut stats = CorpusStats::default();
+    // Whether the sequence fits the context window (and was kept).
     let mut push = |task: Task, prompt: Vec<u32>, answer: Vec<u32>, stats: &mut CorpusStats| {
         let prompt_len = prompt.len();
         let mut ids = prompt;
@@ -159,7 +160,7 @@ pub fn task_sequences(
         ids.push(template.end_token(task));
         if ids.len() > max_len {
             stats.too_long += 1;
-            return;
+            return false;
         }
         *stats.per_task.entry(task.name().to_string()).or_default() += 1;
         out.push(Sequence {
@@ -167,6 +168,7 @@ pub fn task_sequences(
             ids,
             prompt_len,
         });
+        true
     };
     let layout = &template.layout;
     let robot_ids = |codes: &[u32]| -> Vec<u32> {
@@ -209,8 +211,9 @@ pub fn task_sequences(
             answer.extend(robot_ids(&codes));
             if let Some(text) = distracted(&caption.text) {
                 let prompt = template.prompt(codec, Task::Robot, &TaskInput::Text(text), None)?;
-                push(Task::Robot, prompt, answer.clone(), &mut stats);
-                stats.distracted += 1;
+                if push(Task::Robot, prompt, answer.clone(), &mut stats) {
+                    stats.distracted += 1;
+                }
             }
             push(Task::Robot, prompt, answer, &mut stats);
             let prompt = template.prompt(
@@ -265,8 +268,9 @@ pub fn task_sequences(
             )?;
             if let Some(text) = distracted(&caption.text) {
                 let prompt = template.prompt(codec, Task::Human, &TaskInput::Text(text), None)?;
-                push(Task::Human, prompt, human_ids(&codes), &mut stats);
-                stats.distracted += 1;
+                if push(Task::Human, prompt, human_ids(&codes), &mut stats) {
+                    stats.distracted += 1;
+                }
             }
             push(Task::Human, prompt, human_ids(&codes), &mut stats);
             let prompt = template.prompt(
