@@ -155,21 +155,12 @@ fn execute(args: EvalArgs, out: &mut impl Write) -> anyhow::Result<()> {
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
     }
     if let Some(path) = &args.out_robot_samples {
-        write_json_lines(path, &report.text_to_robot.per_prompt)?;
+        motionglot_lab::data::write_records(path, &report.text_to_robot.per_prompt)?;
     }
     serde_json::to_writer(&mut *out, &report)?;
     writeln!(out)?;
     out.flush()?;
     Ok(())
-}
-
-fn write_json_lines<T: serde::Serialize>(path: &std::path::Path, rows: &[T]) -> anyhow::Result<()> {
-    let mut text = String::new();
-    for row in rows {
-        text += &serde_json::to_string(row)?;
-        text.push('\n');
-    }
-    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]

@@ -279,7 +279,8 @@ pub(crate) fn write_split<T: StoredSample>(
     Ok([records, motions])
 }
 
-fn write_records<T: Serialize>(path: &Path, samples: &[T]) -> Result<(), DataError> {
+/// Writes `samples` as JSON lines (one record per line), the format of a split's `.jsonl`.
+pub fn write_records<T: Serialize>(path: &Path, samples: &[T]) -> Result<(), DataError> {
     let file = File::create(path).map_err(|source| DataError::io(path, source))?;
     let mut out = BufWriter::new(file);
     for (number, sample) in samples.iter().enumerate() {

@@ -103,7 +103,7 @@ pub mod summary;
 mod text;
 pub mod thesaurus;
 
-pub use files::{load_samples, load_split, LoadedSplit, SetKind, StoredSample};
+pub use files::{load_samples, load_split, write_records, LoadedSplit, SetKind, StoredSample};
 pub use goal::{goal_samples, is_held_out_cell, GoalSample};
 pub use human_actions::{Action, ActionKind};
 pub use human_set::{generate_human_samples, HumanSample};
