@@ -20,6 +20,7 @@ GPT_STEPS=${GPT_STEPS:-12000}
 GPT_LEG2_STEPS=${GPT_LEG2_STEPS:-22000}
 GPT_LEG3_STEPS=${GPT_LEG3_STEPS:-36000}
 GPT_LEG4_STEPS=${GPT_LEG4_STEPS:-56000}
+GPT_LEG5_STEPS=${GPT_LEG5_STEPS:-72000}
 RESUME=${RESUME:-1}
 
 resume_flag=()
@@ -85,6 +86,14 @@ fi
   --checkpoint-every 250 --seed "$SEED" --task-weight robot=3 --task-weight caption-robot=1.5 \
   --task-weight caption-human=0.5 --resume \
   > "$WORK/logs/gpt-leg4.json" 2> "$WORK/logs/gpt-leg4.log"
+# Leg 5: a quarter of the text-to-motion prompts also given with distractor nouns inserted.
+"$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
+  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt" --steps "$GPT_LEG5_STEPS" \
+  --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 --n-head 6 --n-positions 256 \
+  --text-vocab 1024 --goal-init fixed-grid --val-every 1000 --val-per-task 32 \
+  --checkpoint-every 250 --seed "$SEED" --task-weight robot=3 --task-weight caption-robot=1.5 \
+  --task-weight caption-human=0.5 --distractor-share 0.25 --resume \
+  > "$WORK/logs/gpt-leg5.json" 2> "$WORK/logs/gpt-leg5.log"
 "$BIN" train export --checkpoint "$WORK/ckpt/gpt" --out "$OUT" --data "$WORK/data-full"
 
 # The human VQ-VAE's decoder alone, fine-tuned against the heading its decoded motions drift to;

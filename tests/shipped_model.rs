@@ -213,6 +213,32 @@ fn held_out_synonyms_are_understood() {
     assert!(n >= 6, "\"anticlockwise\" turned left in {n} of 8 samples");
 }
 
+#[test]
+fn words_around_a_command_leave_it_alone() {
+    // "hey", "buddy", "okay", "so" and "thanks" are in no training text and not in the bundle's
+    // synonyms: the model reads the command between them.
+    let forward = robot_samples("hey buddy, walk forward 2 meters", "5");
+    let n = passing(&forward, |s| {
+        let (x, y) = (
+            s["end_pose"]["x"].as_f64().unwrap(),
+            s["end_pose"]["y"].as_f64().unwrap(),
+        );
+        (1.33..=2.67).contains(&x) && y.abs() < 0.5
+    });
+    assert!(
+        n >= 6,
+        "{n} of 8 samples walked 2 m forward (within a third)"
+    );
+    let left = robot_samples("okay so turn left 90 degrees, thanks", "6");
+    let n = passing(&left, |s| {
+        (1.05..=2.09).contains(&s["end_pose"]["heading"].as_f64().unwrap())
+    });
+    assert!(
+        n >= 6,
+        "{n} of 8 samples turned 90 degrees left (within a third)"
+    );
+}
+
 /// `generate` without the bundle's synonyms.tsv.
 fn robot_samples_as_written(text: &str, seed: &str) -> Value {
     let args = [

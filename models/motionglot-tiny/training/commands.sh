@@ -104,3 +104,20 @@ motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-tes
 motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+
+# Leg 5 (2026-12-21, v2.5): leg 4's final checkpoint (step 56,000) trained on to 72,000 with the
+# same data, draw weights and seed, a quarter of the text-to-robot and text-to-human prompts
+# also given with one or two distractor nouns inserted (crates/lab/data/lexicon/distractors.tsv):
+# learning rate 2.1e-4 at step 56,000, 1e-4 at the end.
+mkdir -p leg5 && cp -r leg4/gpt leg5/gpt
+motionglot train gpt --data data-full --human-vqvae leg3/vq-human --robot-vqvae leg2/vq-robot \
+  --out leg5/gpt --steps 72000 --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 \
+  --n-head 6 --n-positions 256 --text-vocab 1024 --goal-init fixed-grid --val-every 1000 \
+  --val-per-task 32 --checkpoint-every 250 --seed 1234 \
+  --task-weight robot=3 --task-weight caption-robot=1.5 --task-weight caption-human=0.5 \
+  --distractor-share 0.25 --resume > logs/gpt.json 2> logs/gpt-steps-56000-72000.log
+motionglot train export --checkpoint leg5/gpt --out models/motionglot-tiny --data data-full
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
