@@ -60,8 +60,7 @@ wait "$robot_pid"
   --checkpoint-every 250 --seed "$SEED" "${resume_flag[@]}" \
   > "$WORK/logs/gpt.json" 2> "$WORK/logs/gpt.log"
 
-# Legs 2 and 3 of the shipped run: resumed (AdamW moments included) to 22,000 steps on the same
-# data, then to 36,000 on the full-size dataset with the robot tasks drawn more often.
+# Leg 2 of the shipped run: resumed (AdamW moments included) to 22,000 steps on the same data.
 "$BIN" train gpt --data "$WORK/data" --human-vqvae "$WORK/ckpt/vq-human" \
   --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt" --steps "$GPT_LEG2_STEPS" \
   --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 --n-head 6 --n-positions 256 \
@@ -71,29 +70,23 @@ wait "$robot_pid"
 if [[ ! -f "$WORK/data-full/summary.json" ]]; then
   "$BIN" dataset build --out "$WORK/data-full" --size full --seed 2024 --quiet > "$WORK/logs/dataset-full.json"
 fi
-"$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
-  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt" --steps "$GPT_LEG3_STEPS" \
-  --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 --n-head 6 --n-positions 256 \
-  --text-vocab 1024 --goal-init fixed-grid --val-every 1000 --val-per-task 32 \
-  --checkpoint-every 250 --seed "$SEED" --task-weight robot=3 --task-weight caption-robot=1.5 \
-  --task-weight caption-human=0.5 --resume \
-  > "$WORK/logs/gpt-leg3.json" 2> "$WORK/logs/gpt-leg3.log"
-# Leg 4: the same data and draw weights on a longer horizon.
-"$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
-  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt" --steps "$GPT_LEG4_STEPS" \
-  --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 --n-head 6 --n-positions 256 \
-  --text-vocab 1024 --goal-init fixed-grid --val-every 1000 --val-per-task 32 \
-  --checkpoint-every 250 --seed "$SEED" --task-weight robot=3 --task-weight caption-robot=1.5 \
-  --task-weight caption-human=0.5 --resume \
-  > "$WORK/logs/gpt-leg4.json" 2> "$WORK/logs/gpt-leg4.log"
+# Legs 3 to 5 continue the checkpoint on the full-size set with the robot tasks drawn more
+# often: full_set_leg STEPS LOG_NAME [more train gpt options].
+full_set_leg() {
+  local steps=$1 log=$2
+  shift 2
+  "$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
+    --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt" --steps "$steps" \
+    --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 --n-head 6 --n-positions 256 \
+    --text-vocab 1024 --goal-init fixed-grid --val-every 1000 --val-per-task 32 \
+    --checkpoint-every 250 --seed "$SEED" --task-weight robot=3 --task-weight caption-robot=1.5 \
+    --task-weight caption-human=0.5 --resume "$@" \
+    > "$WORK/logs/$log.json" 2> "$WORK/logs/$log.log"
+}
+full_set_leg "$GPT_LEG3_STEPS" gpt-leg3
+full_set_leg "$GPT_LEG4_STEPS" gpt-leg4
 # Leg 5: a quarter of the text-to-motion prompts also given with distractor nouns inserted.
-"$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
-  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt" --steps "$GPT_LEG5_STEPS" \
-  --batch 16 --lr 1e-3 --warmup 200 --n-layer 4 --n-embd 192 --n-head 6 --n-positions 256 \
-  --text-vocab 1024 --goal-init fixed-grid --val-every 1000 --val-per-task 32 \
-  --checkpoint-every 250 --seed "$SEED" --task-weight robot=3 --task-weight caption-robot=1.5 \
-  --task-weight caption-human=0.5 --distractor-share 0.25 --resume \
-  > "$WORK/logs/gpt-leg5.json" 2> "$WORK/logs/gpt-leg5.log"
+full_set_leg "$GPT_LEG5_STEPS" gpt-leg5 --distractor-share 0.25
 "$BIN" train export --checkpoint "$WORK/ckpt/gpt" --out "$OUT" --data "$WORK/data-full"
 
 # The human VQ-VAE's decoder alone, fine-tuned against the heading its decoded motions drift to;
