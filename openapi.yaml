@@ -654,6 +654,16 @@ components:
           minimum: 0
         sampling:
           $ref: '#/components/schemas/Sampling'
+        best_of:
+          type:
+          - integer
+          - 'null'
+          description: |-
+            Text-to-robot and text-to-human requests without streaming: candidates drawn per
+            sample, of which the one the model itself captions most likely back to the request's
+            text is returned (`n` x `best_of` at most 32; usage counts every candidate). Default 1.
+          maximum: 32
+          minimum: 1
       additionalProperties: false
     GoalGridInfo:
       type: object

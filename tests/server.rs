@@ -255,6 +255,31 @@ async fn invalid_requests_get_clear_errors() {
         ),
         (
             "/v1/robot/motion",
+            json!({"text": "go", "options": {"best_of": 0}}),
+            "best_of must be",
+        ),
+        (
+            "/v1/robot/motion",
+            json!({"text": "go", "options": {"n": 8, "best_of": 5}}),
+            "n x best_of at most 32",
+        ),
+        (
+            "/v1/robot/motion",
+            json!({"text": "go", "options": {"best_of": 2}, "stream": true}),
+            "cannot be streamed",
+        ),
+        (
+            "/v1/robot/goal",
+            json!({"cell": 3, "options": {"best_of": 2}}),
+            "text-to-robot and text-to-human",
+        ),
+        (
+            "/v1/human/answer",
+            json!({"question": "what now?", "options": {"best_of": 2}}),
+            "text-to-robot and text-to-human",
+        ),
+        (
+            "/v1/robot/motion",
             json!({"text": "go", "options": {"sampling": {"temperature": 0}}}),
             "temperature",
         ),
@@ -521,6 +546,42 @@ async fn results_do_not_depend_on_batching() {
         alone["samples"][0]["velocities"],
         batched["samples"][0]["velocities"]
     );
+}
+
+#[tokio::test]
+async fn best_of_keeps_one_of_the_candidates_that_plain_samples_of_the_same_seed_are() {
+    let server = Server::start(&[]);
+    for (path, text) in [
+        ("/v1/robot/motion", "walk backward slowly"),
+        ("/v1/human/motion", "a person waves"),
+    ] {
+        let body = |n: usize, best_of: usize| json!({"text": text, "options": {"seed": 11, "n": n, "best_of": best_of, "max_tokens": 24}});
+        let (status, plain) = server.post(path, body(6, 1)).await;
+        assert_eq!(status, 200, "{plain}");
+        let (status, ranked) = server.post(path, body(2, 3)).await;
+        assert_eq!(status, 200, "{ranked}");
+        let tokens = |v: &Value| -> Vec<Value> {
+            v["samples"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|s| s["tokens"].clone())
+                .collect()
+        };
+        let (candidates, kept) = (tokens(&plain), tokens(&ranked));
+        assert_eq!(kept.len(), 2);
+        // Sample i of best_of 3 is one of candidates 3i..3i+3: the seeds of plain samples.
+        for (i, sample) in kept.iter().enumerate() {
+            assert!(
+                candidates[3 * i..3 * i + 3].contains(sample),
+                "{path}: sample {i} {sample} is not among its candidates"
+            );
+        }
+        assert_eq!(
+            ranked["stats"]["generated_tokens"], plain["stats"]["generated_tokens"],
+            "usage counts every candidate"
+        );
+    }
 }
 
 #[tokio::test]

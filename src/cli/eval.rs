@@ -78,6 +78,10 @@ pub struct EvalArgs {
     /// Top-p (nucleus) of the motion sampling.
     #[arg(long, default_value_t = SamplingParams::default().top_p)]
     top_p: f32,
+    /// Candidates per text-to-robot and text-to-human sample, the one the model captions most
+    /// likely back to the prompt kept (as a request's `best_of`).
+    #[arg(long, default_value_t = 1)]
+    best_of: usize,
     /// Sequences decoded together.
     #[arg(long, default_value_t = 64)]
     batch: usize,
@@ -119,6 +123,7 @@ fn execute(args: EvalArgs, out: &mut impl Write) -> anyhow::Result<()> {
             top_p: args.top_p,
             greedy: false,
         },
+        best_of: args.best_of,
         classifier: ClassifierConfig {
             epochs: args.classifier_epochs,
             seed: args.seed,

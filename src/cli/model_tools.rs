@@ -299,6 +299,10 @@ pub struct GenerateArgs {
     /// Number of samples, decoded in one batch.
     #[arg(long, short = 'n', default_value_t = 1)]
     samples: usize,
+    /// Text to robot or human motion: candidates per sample, the one the model captions most
+    /// likely back to the text kept.
+    #[arg(long, default_value_t = 1)]
+    best_of: usize,
     #[arg(long)]
     max_new_tokens: Option<usize>,
     /// Content tokens before the answer may end (motions: 0.2 s each).
@@ -328,6 +332,7 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         samples: args.samples,
         max_new_tokens: args.max_new_tokens,
         min_new_tokens: args.min_new_tokens,
+        best_of: args.best_of,
     };
     let need = |what: &str| anyhow::anyhow!("task {task} needs {what}");
     let text = || args.text.clone().ok_or_else(|| need("--text"));

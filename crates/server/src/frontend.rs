@@ -31,6 +31,7 @@ pub struct ClientOptions {
     pub top_k: Option<usize>,
     pub top_p: Option<f32>,
     pub greedy: bool,
+    pub best_of: Option<usize>,
 }
 
 impl ClientOptions {
@@ -52,6 +53,7 @@ impl ClientOptions {
             samples: self.n.unwrap_or(1),
             max_new_tokens: self.max_tokens,
             min_new_tokens: self.min_tokens,
+            best_of: self.best_of.unwrap_or(1),
         }
     }
 }

@@ -297,9 +297,14 @@ impl Engine {
             return Err(EngineError::Internal("the model thread stopped".into()));
         }
         let checked: CheckedRequest = request.check(&self.bundle)?;
-        if checked.samples() > self.config.max_batch_size {
+        if delivery.stream && checked.rerank.is_some() {
+            return Err(EngineError::Invalid(GenerateError::Invalid(
+                "best_of cannot be streamed: which candidate is kept is known only once all are done".into(),
+            )));
+        }
+        if checked.sequence_count() > self.config.max_batch_size {
             return Err(EngineError::TooManySamples {
-                needed: checked.samples(),
+                needed: checked.sequence_count(),
                 max: self.config.max_batch_size,
             });
         }

@@ -5,6 +5,7 @@ use super::batcher::{Report, RequestStats};
 use super::goal_plan;
 use super::output::{decode_finished, FinishOptions, TaskOutput};
 use super::request::TaskRequest;
+use super::rerank::keep;
 use super::stepper::{Sequence, Stepper};
 use crate::model::bundle::ModelBundle;
 use crate::model::gpt2::GptError;
@@ -53,6 +54,12 @@ pub fn generate<T: TaskOutput>(
         batch.retain(|s| goal_plan::is_due(s));
         goal_plan::look(bundle, &mut batch)?;
     }
+    let prompt_tokens = sequences.iter().map(Sequence::prompt_len).sum();
+    let generated_tokens = sequences.iter().map(|s| s.generated.len()).sum();
+    if let Some(rerank) = &checked.rerank {
+        let kept = rerank.choose(bundle, &mut stepper, &sequences)?;
+        sequences = keep(sequences, &kept);
+    }
     let options = FinishOptions {
         include_features,
         goal_cell: checked.goal_cell,
@@ -66,10 +73,10 @@ pub fn generate<T: TaskOutput>(
     Ok(Report {
         samples,
         stats: RequestStats {
-            prompt_tokens: sequences.iter().map(Sequence::prompt_len).sum(),
+            prompt_tokens,
             prompt_truncated: checked.prompt_truncated,
             replaced_words: checked.replaced_words.clone(),
-            generated_tokens: sequences.iter().map(|s| s.generated.len()).sum(),
+            generated_tokens,
             queue_ms: 0.0,
             inference_ms: elapsed,
             total_ms: elapsed,

@@ -1,5 +1,5 @@
-//! Generation: requests and their checks, sampling, the batched decode step, typed per-task
-//! results, streaming decode, and the serving engine (bounded admission + a model thread that
+//! Generation: requests and their checks, sampling, the batched decode step, best-of-N ranking,
+//! typed per-task results, streaming decode, and the serving engine (bounded admission + a model thread that
 //! runs continuous batching).
 
 pub mod batcher;
@@ -8,6 +8,7 @@ pub mod generate;
 pub mod goal_plan;
 pub mod output;
 pub mod request;
+pub mod rerank;
 pub mod sampling;
 pub mod stepper;
 pub mod stream;

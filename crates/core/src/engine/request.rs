@@ -7,6 +7,7 @@ use std::marker::PhantomData;
 use super::generate::GenerateError;
 use super::goal_plan::GoalPlan;
 use super::output::{CaptionSample, HumanSample, RobotSample};
+use super::rerank::Rerank;
 use super::sampling::{sample_seed, SamplingParams};
 use super::stepper::{AnswerLength, Sequence};
 use crate::model::bundle::{ModelBundle, MotionTokenizer};
@@ -73,6 +74,9 @@ pub struct GenerationParams {
     pub max_new_tokens: Option<usize>,
     /// Content tokens before the answer may end (motion codes: 0.2 s each).
     pub min_new_tokens: Option<usize>,
+    /// Candidates drawn per returned sample; the one the model captions most likely back to
+    /// the request's text is kept (see [`super::rerank`]). 1: no ranking.
+    pub best_of: usize,
 }
 
 impl GenerationParams {
@@ -84,6 +88,7 @@ impl GenerationParams {
             samples: 1,
             max_new_tokens: None,
             min_new_tokens: None,
+            best_of: 1,
         }
     }
 }
@@ -179,6 +184,8 @@ pub struct CheckedRequest {
     pub prompt_truncated: bool,
     /// Words of the text the model never read, replaced by the bundle's synonyms.
     pub replaced_words: Vec<Replacement>,
+    /// With `best_of` above 1: the text (as the model read it) its candidates are ranked by.
+    pub rerank: Option<Rerank>,
 }
 
 #[derive(Debug)]
@@ -199,13 +206,22 @@ impl<T> TaskRequest<T> {
         let mut plan = None;
         let mut prompt_truncated = false;
         let mut replaced_words = Vec::new();
+        let mut rerank = None;
         let (prompt, prompt_len) = match self.prompt {
             Prompt::Text(text) => {
                 let rewritten = bundle.synonyms.rewrite(&check_text(self.task, &text)?);
                 replaced_words = rewritten.replacements;
                 let text = rewritten.text;
-                let (tokens, truncated) = text_prompt(bundle, self.task, self.gait, &text)?;
-                prompt_truncated = truncated;
+                let (tokens, read) = text_prompt(bundle, self.task, self.gait, &text)?;
+                prompt_truncated = read < text.len();
+                if params.best_of > 1 {
+                    rerank = Some(Rerank::new(
+                        bundle,
+                        self.task,
+                        &text[..read],
+                        params.best_of,
+                    )?);
+                }
                 let len = tokens.len();
                 (CheckedPrompt::Tokens(tokens), len)
             }
@@ -272,7 +288,7 @@ impl<T> TaskRequest<T> {
         Ok(CheckedRequest {
             task: self.task,
             gait: self.gait,
-            token_budget: params.samples * (prompt_len + length.max),
+            token_budget: params.samples * params.best_of * (prompt_len + length.max),
             params,
             length,
             prompt,
@@ -280,20 +296,21 @@ impl<T> TaskRequest<T> {
             plan,
             prompt_truncated,
             replaced_words,
+            rerank,
         })
     }
 }
 
 /// The prompt of a text task. A text whose prompt would exceed the bundle's prompt budget is cut
 /// to its longest run of whole words that fits (as CLIP-style text encoders truncate), or, when
-/// not even its first word fits, to its longest fitting run of characters; the flag says so, and
-/// responses report it.
+/// not even its first word fits, to its longest fitting run of characters. Returns the prompt and
+/// how many bytes of `text` it holds (fewer than all: responses report the cut).
 fn text_prompt(
     bundle: &ModelBundle,
     task: Task,
     gait: Option<Gait>,
     text: &str,
-) -> Result<(Vec<u32>, bool), GenerateError> {
+) -> Result<(Vec<u32>, usize), GenerateError> {
     let max_prompt = bundle.config.motion.max_prompt_tokens;
     let prompt_of = |end: usize| {
         bundle.template.prompt(
@@ -305,7 +322,7 @@ fn text_prompt(
     };
     let full = prompt_of(text.len())?;
     if full.len() <= max_prompt {
-        return Ok((full, false));
+        return Ok((full, text.len()));
     }
     let word_ends: Vec<usize> = text
         .char_indices()
@@ -315,8 +332,8 @@ fn text_prompt(
         .collect();
     let char_ends: Vec<usize> = text.char_indices().map(|(i, c)| i + c.len_utf8()).collect();
     for ends in [word_ends, char_ends] {
-        if let Some(tokens) = longest_fitting(&ends, max_prompt, prompt_of)? {
-            return Ok((tokens, true));
+        if let Some(fit) = longest_fitting(&ends, max_prompt, prompt_of)? {
+            return Ok(fit);
         }
     }
     Err(invalid(format!(
@@ -325,13 +342,14 @@ fn text_prompt(
 }
 
 /// The prompt of the longest prefix, among those ending at `ends` (the last one being the whole
-/// text, known not to fit), whose prompt fits in `max_prompt` tokens. Tokens grow with the
-/// prefix (the pre-tokeniser splits at word boundaries), so bisection finds it.
+/// text, known not to fit), whose prompt fits in `max_prompt` tokens, and the prefix's end.
+/// Tokens grow with the prefix (the pre-tokeniser splits at word boundaries), so bisection
+/// finds it.
 fn longest_fitting(
     ends: &[usize],
     max_prompt: usize,
     prompt_of: impl Fn(usize) -> Result<Vec<u32>, TemplateError>,
-) -> Result<Option<Vec<u32>>, GenerateError> {
+) -> Result<Option<(Vec<u32>, usize)>, GenerateError> {
     let (mut fits, mut too_long) = (0, ends.len());
     let mut best = None;
     while too_long - fits > 1 {
@@ -339,7 +357,7 @@ fn longest_fitting(
         let tokens = prompt_of(ends[mid - 1])?;
         if tokens.len() <= max_prompt {
             fits = mid;
-            best = Some(tokens);
+            best = Some((tokens, ends[mid - 1]));
         } else {
             too_long = mid;
         }
@@ -348,8 +366,9 @@ fn longest_fitting(
 }
 
 impl CheckedRequest {
-    pub fn samples(&self) -> usize {
-        self.params.samples
+    /// Sequences decoded for this request: every candidate of every sample.
+    pub fn sequence_count(&self) -> usize {
+        self.params.samples * self.params.best_of
     }
 
     /// Prompt plus answer limit, summed over the samples.
@@ -357,8 +376,9 @@ impl CheckedRequest {
         self.token_budget
     }
 
-    /// The sequences to decode (one per sample, each with its own seed) and the motion codes
-    /// of a captioning prompt. Encodes the motion of a captioning request (model work).
+    /// The sequences to decode (`best_of` candidates per sample, each with its own seed, a
+    /// sample's candidates side by side) and the motion codes of a captioning prompt. Encodes
+    /// the motion of a captioning request (model work).
     pub fn sequences(
         &self,
         bundle: &ModelBundle,
@@ -382,7 +402,7 @@ impl CheckedRequest {
             }
             _ => Vec::new(),
         };
-        let sequences = (0..self.params.samples)
+        let sequences = (0..self.sequence_count())
             .map(|i| {
                 Sequence::new(
                     &bundle.gpt,
@@ -455,6 +475,17 @@ fn check_params(
         return Err(invalid(format!(
             "n must be between 1 and {MAX_SAMPLES}, got {}",
             params.samples
+        )));
+    }
+    if params.best_of == 0 || params.samples * params.best_of > MAX_SAMPLES {
+        return Err(invalid(format!(
+            "best_of must be at least 1 and n x best_of at most {MAX_SAMPLES}, got best_of {} with n {}",
+            params.best_of, params.samples
+        )));
+    }
+    if params.best_of > 1 && !matches!(task, Task::Robot | Task::Human) {
+        return Err(invalid(format!(
+            "best_of applies to text-to-robot and text-to-human requests (candidates are ranked by how the model captions them), not to {task}"
         )));
     }
     // Both lengths are bounds on the answer, so values past the bundle's limit are honoured by
@@ -751,5 +782,53 @@ mod tests {
         };
         let err = robot("walk", zero).check(&bundle).unwrap_err();
         assert!(err.to_string().contains("max_tokens"), "{err}");
+    }
+
+    #[test]
+    fn best_of_draws_its_candidates_for_text_to_motion_only() {
+        let (_dir, bundle) = bundle();
+        let params = |samples, best_of| GenerationParams {
+            samples,
+            best_of,
+            ..GenerationParams::seeded(1)
+        };
+        let checked = robot("walk forward", params(2, 3)).check(&bundle).unwrap();
+        assert_eq!(checked.sequence_count(), 6);
+        assert!(checked.rerank.is_some());
+        let plain = robot("walk forward", params(6, 1)).check(&bundle).unwrap();
+        assert_eq!(checked.token_budget(), plain.token_budget());
+        assert!(plain.rerank.is_none());
+        let (sequences, _) = checked.sequences(&bundle).unwrap();
+        assert_eq!(sequences.len(), 6);
+        for (params, needle) in [
+            (params(1, 0), "best_of must be"),
+            (params(8, 5), "at most 32"),
+        ] {
+            let err = robot("walk", params).check(&bundle).unwrap_err();
+            assert!(err.to_string().contains(needle), "{err}");
+        }
+        let ranked = params(1, 2);
+        let refused = [
+            TaskRequest::goal(Goal::Cell(3), ranked)
+                .check(&bundle)
+                .map(drop),
+            TaskRequest::answer("what now?", ranked)
+                .check(&bundle)
+                .map(drop),
+            TaskRequest::caption(MotionInput::RobotCodes(vec![1, 2]), ranked)
+                .check(&bundle)
+                .map(drop),
+        ];
+        for result in refused {
+            let err = result.unwrap_err();
+            assert!(
+                err.to_string().contains("text-to-robot and text-to-human"),
+                "{err}"
+            );
+        }
+        let human = TaskRequest::human("a person waves", ranked)
+            .check(&bundle)
+            .unwrap();
+        assert!(human.rerank.is_some());
     }
 }

@@ -224,6 +224,78 @@ impl<'a> Stepper<'a> {
         Ok(advanced)
     }
 
+    /// Teacher-forced log-likelihood of each `(prompt, answer)` pair under `task`'s constrained
+    /// decoding: per answer token and the end token after it, its log-probability among the
+    /// tokens legal in its phase, summed (answers as the model writes them when nothing is
+    /// forced: a text-to-robot answer opens with its gait token). A token the phase does not allow adds nothing (the
+    /// same answer is scored against every candidate, so it shifts all alike); a pair longer
+    /// than the model's context scores minus infinity.
+    pub fn answer_log_likelihoods(
+        &mut self,
+        task: Task,
+        pairs: &[(Vec<u32>, Vec<u32>)],
+    ) -> Result<Vec<f32>, GptError> {
+        let fits = |(prompt, answer): &(Vec<u32>, Vec<u32>)| {
+            !prompt.is_empty() && prompt.len() + answer.len() < self.model.config().n_positions
+        };
+        let sequences: Vec<Vec<u32>> = pairs
+            .iter()
+            .filter(|p| fits(p))
+            .map(|(prompt, answer)| {
+                let mut ids = prompt.clone();
+                ids.extend(answer);
+                ids.push(self.template.end_token(task));
+                ids
+            })
+            .collect();
+        let mut caches: Vec<KvCache> = sequences.iter().map(|_| self.model.new_cache()).collect();
+        let mut steps: Vec<SequenceStep> = caches
+            .iter_mut()
+            .zip(&sequences)
+            .map(|(cache, tokens)| SequenceStep { cache, tokens })
+            .collect();
+        let hidden = if steps.is_empty() {
+            None
+        } else {
+            Some(self.model.forward(&mut steps, Outputs::AllPositions)?)
+        };
+        let mut groups: HashMap<(Task, Phase), Predictions> = HashMap::new();
+        let mut row_start = 0;
+        for (pair, ids) in pairs
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| fits(p))
+            .zip(&sequences)
+        {
+            let prompt_len = pair.1 .0.len();
+            for (k, &target) in ids[prompt_len..].iter().enumerate() {
+                let phase = self
+                    .template
+                    .phase(task, false, &ids[prompt_len..prompt_len + k]);
+                let group = groups.entry((task, phase)).or_default();
+                group.rows.push(row_start + prompt_len - 1 + k);
+                group.targets.push((pair.0, target));
+            }
+            row_start += ids.len();
+        }
+        let mut scores: Vec<f32> = pairs
+            .iter()
+            .map(|p| if fits(p) { 0.0 } else { f32::NEG_INFINITY })
+            .collect();
+        let Some(hidden) = hidden else {
+            return Ok(scores);
+        };
+        for (key, group) in groups {
+            let (ids, logits) = self.group_logits(key, &hidden, &group.rows)?;
+            for (row, (pair, target)) in logits.iter().zip(group.targets) {
+                if let Ok(column) = ids.binary_search(&target) {
+                    scores[pair] += log_softmax_at(row, column);
+                }
+            }
+        }
+        Ok(scores)
+    }
+
     fn forward(&self, batch: &mut [&mut Sequence]) -> Result<Tensor, GptError> {
         let mut steps: Vec<SequenceStep> = batch
             .iter_mut()
@@ -279,6 +351,20 @@ impl<'a> Stepper<'a> {
             seq.finish = Some(FinishReason::Length);
         }
     }
+}
+
+/// Hidden rows of one phase that predict answer tokens, and the (pair, token) each predicts.
+#[derive(Default)]
+struct Predictions {
+    rows: Vec<usize>,
+    targets: Vec<(usize, u32)>,
+}
+
+/// `ln softmax(row)[column]`, computed stably.
+fn log_softmax_at(row: &[f32], column: usize) -> f32 {
+    let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let sum: f32 = row.iter().map(|&x| (x - max).exp()).sum();
+    row[column] - max - sum.ln()
 }
 
 #[cfg(test)]
@@ -427,5 +513,62 @@ mod tests {
         seq.end_now(t.end_token(Task::Goal));
         assert_eq!(seq.finish, Some(FinishReason::EndToken));
         assert_eq!(seq.answer().len(), 4);
+    }
+
+    #[test]
+    fn answer_log_likelihoods_are_the_constrained_log_probabilities_of_each_pair_alone() {
+        let model = tiny_model();
+        let t = template();
+        let mut stepper = Stepper::new(&model, &t);
+        let codes = |c: &[u32]| -> Vec<u32> {
+            let start = t.layout.robot_motion.start;
+            let mut ids = vec![27, 18223];
+            ids.extend(c.iter().map(|&c| start + c));
+            ids.extend([51681, t.start_token(Task::CaptionRobot)]);
+            ids
+        };
+        let text = vec![464, 3290, 6100, 2651];
+        let pairs = vec![
+            (codes(&[3, 9, 9, 40]), text.clone()),
+            (codes(&[100, 2]), text.clone()),
+            (codes(&vec![5; model.config().n_positions]), text.clone()),
+        ];
+        let scores = stepper
+            .answer_log_likelihoods(Task::CaptionRobot, &pairs)
+            .unwrap();
+        assert_eq!(scores[2], f32::NEG_INFINITY, "longer than the context");
+        for (pair, &score) in pairs.iter().zip(&scores).take(2) {
+            let alone = stepper
+                .answer_log_likelihoods(Task::CaptionRobot, std::slice::from_ref(pair))
+                .unwrap();
+            assert!((alone[0] - score).abs() < 1e-3, "{} vs {score}", alone[0]);
+            // By hand: full logits, softmax over each phase's legal tokens.
+            let mut ids = pair.0.clone();
+            ids.extend(&pair.1);
+            ids.push(t.end_token(Task::CaptionRobot));
+            let mut cache = model.new_cache();
+            let mut batch = [SequenceStep {
+                cache: &mut cache,
+                tokens: &ids,
+            }];
+            let hidden = model.forward(&mut batch, Outputs::AllPositions).unwrap();
+            let logits = model.logits(&hidden).unwrap().to_vec2::<f32>().unwrap();
+            let mut expected = 0.0f64;
+            for k in 0..=pair.1.len() {
+                let row = &logits[pair.0.len() - 1 + k];
+                let phase = t.phase(Task::CaptionRobot, false, &pair.1[..k]);
+                let legal = t.legal_ids(Task::CaptionRobot, phase);
+                let sum: f64 = legal
+                    .iter()
+                    .map(|&i| f64::from(row[i as usize]).exp())
+                    .sum();
+                expected += f64::from(row[ids[pair.0.len() + k] as usize]) - sum.ln();
+            }
+            assert!(
+                (f64::from(score) - expected).abs() < 1e-2,
+                "{score} vs {expected}"
+            );
+        }
+        assert_ne!(scores[0], scores[1], "the motion changes the score");
     }
 }

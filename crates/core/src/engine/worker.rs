@@ -26,6 +26,7 @@ use super::generate::GenerateError;
 use super::goal_plan;
 use super::output::{decode_finished, FinishOptions};
 use super::request::CheckedRequest;
+use super::rerank::keep;
 use super::stepper::{Checkpoint, Sequence, Stepper};
 use super::stream::{decode_due, DueDecode, SampleStream};
 use crate::model::bundle::ModelBundle;
@@ -72,6 +73,24 @@ struct Running {
     streams: Vec<Option<SampleStream>>,
     /// Failed and already told so; leaves the batch at the next retirement.
     failed: bool,
+    /// Set once a best-of ranking dropped candidates: the tokens all of them took, which the
+    /// request's usage reports.
+    usage_of_all_candidates: Option<TokenUsage>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct TokenUsage {
+    prompt_tokens: usize,
+    generated_tokens: usize,
+}
+
+impl TokenUsage {
+    fn of(sequences: &[Sequence]) -> Self {
+        Self {
+            prompt_tokens: sequences.iter().map(Sequence::prompt_len).sum(),
+            generated_tokens: sequences.iter().map(|s| s.generated.len()).sum(),
+        }
+    }
 }
 
 impl Running {
@@ -228,7 +247,7 @@ impl Worker {
         let started = Instant::now();
         self.step(stepper, batch);
         lane.record(starters_only, started.elapsed());
-        self.retire(running);
+        self.retire(stepper, running);
         self.publish_gauges(waiting, running);
     }
 
@@ -278,14 +297,14 @@ impl Worker {
             .sum();
         while let Some(next) = waiting.front() {
             let budget = next.checked.token_budget();
-            let fits = samples + next.checked.samples() <= self.config.max_batch_size
+            let fits = samples + next.checked.sequence_count() <= self.config.max_batch_size
                 && (running.is_empty() || tokens + budget <= self.config.max_batch_tokens);
             if !fits {
                 break;
             }
             let q = waiting.pop_front().expect("front exists");
             self.leave_queue();
-            samples += q.checked.samples();
+            samples += q.checked.sequence_count();
             tokens += budget;
             let queue_time = now.duration_since(q.submitted);
             metrics::histogram!("motionglot_queue_duration_seconds")
@@ -344,6 +363,7 @@ impl Worker {
             first_token: None,
             streams,
             failed: false,
+            usage_of_all_candidates: None,
         }
     }
 
@@ -574,7 +594,7 @@ impl Worker {
     }
 
     /// Finishes, cancels and times out requests.
-    fn retire(&self, running: &mut Vec<Running>) {
+    fn retire(&self, stepper: &mut Stepper<'_>, running: &mut Vec<Running>) {
         let now = Instant::now();
         let mut finished = Vec::new();
         let mut index = 0;
@@ -604,7 +624,33 @@ impl Worker {
             }
         }
         if !finished.is_empty() {
-            self.deliver(finished);
+            let ranked = finished
+                .into_iter()
+                .filter_map(|r| self.keep_best(stepper, r))
+                .collect();
+            self.deliver(ranked);
+        }
+    }
+
+    /// Narrows a best-of request to its best candidates (see [`super::rerank`]); None when the
+    /// ranking failed, the request told so.
+    fn keep_best(&self, stepper: &mut Stepper<'_>, mut r: Running) -> Option<Running> {
+        let Some(rerank) = r.queued.checked.rerank.clone() else {
+            return Some(r);
+        };
+        match guarded("ranking the candidates", || {
+            rerank.choose(&self.bundle, stepper, &r.sequences)
+        }) {
+            Ok(kept) => {
+                r.usage_of_all_candidates = Some(TokenUsage::of(&r.sequences));
+                r.sequences = keep(std::mem::take(&mut r.sequences), &kept);
+                r.streams = keep(std::mem::take(&mut r.streams), &kept);
+                Some(r)
+            }
+            Err(e) => {
+                r.fail(e);
+                None
+            }
         }
     }
 
@@ -673,11 +719,14 @@ impl Worker {
 
 fn stats(r: &Running, now: Instant) -> RequestStats {
     let q = &r.queued;
+    let usage = r
+        .usage_of_all_candidates
+        .unwrap_or_else(|| TokenUsage::of(&r.sequences));
     RequestStats {
-        prompt_tokens: r.sequences.iter().map(Sequence::prompt_len).sum(),
+        prompt_tokens: usage.prompt_tokens,
         prompt_truncated: q.checked.prompt_truncated,
         replaced_words: q.checked.replaced_words.clone(),
-        generated_tokens: r.sequences.iter().map(|s| s.generated.len()).sum(),
+        generated_tokens: usage.generated_tokens,
         queue_ms: ms(r.admitted.duration_since(q.submitted)),
         inference_ms: ms(now.duration_since(r.admitted)),
         total_ms: ms(now.duration_since(q.submitted)),

@@ -259,7 +259,7 @@ impl Template {
             .find(|&g| self.gait_token(g) == id)
     }
 
-    fn content_range(&self, task: Task) -> &TokenRange {
+    pub fn content_range(&self, task: Task) -> &TokenRange {
         match task.output() {
             OutputKind::RobotMotion => &self.layout.robot_motion,
             OutputKind::HumanMotion => &self.layout.human_motion,

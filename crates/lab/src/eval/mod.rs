@@ -45,6 +45,7 @@ use std::time::Instant;
 
 use crate::data::{ActionKind, DataError, Split};
 use motionglot_core::engine::batcher::Engine;
+use motionglot_core::engine::request::MAX_SAMPLES;
 use motionglot_core::engine::sampling::{sample_seed, SamplingParams};
 use motionglot_core::model::bundle::ModelBundle;
 use motionglot_core::model::template::Task;
@@ -80,6 +81,9 @@ pub struct EvalOptions {
     pub batch: usize,
     /// How motions are sampled (captions are always greedy).
     pub sampling: SamplingParams,
+    /// Candidates per text-to-robot and text-to-human sample, the best kept as the service
+    /// keeps them (1: no ranking).
+    pub best_of: usize,
     pub classifier: ClassifierConfig,
     /// Progress lines on stderr.
     pub progress: bool,
@@ -97,6 +101,7 @@ impl Default for EvalOptions {
             diversity_pairs: 300,
             batch: 64,
             sampling: SamplingParams::default(),
+            best_of: 1,
             classifier: ClassifierConfig::default(),
             progress: false,
         }
@@ -114,6 +119,12 @@ impl EvalOptions {
         }
         if self.batch == 0 {
             return invalid("batch must be at least 1");
+        }
+        if self.best_of == 0 || self.best_of > MAX_SAMPLES.min(self.batch) {
+            return Err(EvalError::Invalid(format!(
+                "best_of must be between 1 and {} (the batch and a request's sample limit)",
+                MAX_SAMPLES.min(self.batch)
+            )));
         }
         if let Err(e) = self.sampling.validate() {
             return Err(EvalError::Invalid(format!("sampling: {e}")));
@@ -246,8 +257,12 @@ pub fn evaluate(
         batch: options.batch,
         synonyms: bundle.synonyms.len(),
         sampling: format!(
-            "motions: {}; captions: greedy",
-            describe_sampling(&options.sampling)
+            "motions: {}{}; captions: greedy",
+            describe_sampling(&options.sampling),
+            match options.best_of {
+                1 => String::new(),
+                n => format!(", best of {n} (text to robot and text to human)"),
+            }
         ),
         seconds: started.elapsed().as_secs_f64(),
     };

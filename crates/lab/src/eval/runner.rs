@@ -34,6 +34,8 @@ pub struct Job {
     pub samples: usize,
     pub seed: u64,
     pub sampling: SamplingParams,
+    /// Candidates drawn per sample, the best kept (text-to-robot and text-to-human only).
+    pub best_of: usize,
 }
 
 /// A sample of any task.
@@ -74,10 +76,11 @@ pub fn engine(bundle: Arc<ModelBundle>, batch: usize) -> Engine {
 /// Jobs of more samples than one request may hold are split into requests seeded
 /// `sample_seed(seed, chunk)`.
 pub fn run_jobs(engine: &Engine, jobs: &[Job], label: &str, progress: bool) -> Vec<Vec<Outcome>> {
-    let per_request = MAX_SAMPLES.min(engine.config().max_batch_size);
     let total: usize = jobs.iter().map(|j| j.samples).sum();
     let mut submitted: Vec<Vec<(usize, Result<Pending, String>)>> = Vec::with_capacity(jobs.len());
     for job in jobs {
+        let per_request =
+            (MAX_SAMPLES.min(engine.config().max_batch_size) / job.best_of.max(1)).max(1);
         let chunks = job.samples.div_ceil(per_request);
         submitted.push(
             (0..chunks)
@@ -93,6 +96,7 @@ pub fn run_jobs(engine: &Engine, jobs: &[Job], label: &str, progress: bool) -> V
                         samples: count,
                         max_new_tokens: None,
                         min_new_tokens: None,
+                        best_of: job.best_of,
                     };
                     (count, submit(engine, job, params))
                 })

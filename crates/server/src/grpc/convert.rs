@@ -25,6 +25,7 @@ impl From<Option<pb::GenerationOptions>> for ClientOptions {
             top_k: o.top_k.map(|k| k as usize),
             top_p: o.top_p,
             greedy: o.greedy,
+            best_of: o.best_of.map(|n| n as usize),
         }
     }
 }
@@ -276,7 +277,14 @@ mod tests {
 
     fn options() -> impl Strategy<Value = Option<pb::GenerationOptions>> {
         let fields = (
-            any::<Option<u32>>(),
+            (
+                any::<Option<u32>>(),
+                prop_oneof![
+                    Just(None),
+                    (0u32..6).prop_map(Some),
+                    any::<u32>().prop_map(Some)
+                ],
+            ),
             any::<Option<u64>>(),
             prop_oneof![
                 Just(None),
@@ -294,7 +302,7 @@ mod tests {
             ],
         );
         proptest::option::of(fields.prop_map(
-            |(n, seed, max_tokens, temperature, top_k, top_p, greedy, min_tokens)| {
+            |((n, best_of), seed, max_tokens, temperature, top_k, top_p, greedy, min_tokens)| {
                 pb::GenerationOptions {
                     // Mostly small counts, so that accepted requests stay cheap to build.
                     n: n.map(|n| if n % 4 == 0 { n } else { n % 4 }),
@@ -305,6 +313,7 @@ mod tests {
                     top_p,
                     greedy,
                     min_tokens,
+                    best_of,
                 }
             },
         ))

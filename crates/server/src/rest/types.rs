@@ -58,6 +58,12 @@ pub struct GenerationOptions {
     pub min_tokens: Option<usize>,
     #[serde(default, deserialize_with = "json_rules::object")]
     pub sampling: Sampling,
+    /// Text-to-robot and text-to-human requests without streaming: candidates drawn per
+    /// sample, of which the one the model itself captions most likely back to the request's
+    /// text is returned (`n` x `best_of` at most 32; usage counts every candidate). Default 1.
+    #[schema(minimum = 1, maximum = 32)]
+    #[serde(default, deserialize_with = "json_rules::option")]
+    pub best_of: Option<usize>,
 }
 
 #[derive(Debug, Clone, Deserialize, ToSchema)]
@@ -203,6 +209,7 @@ impl From<&GenerationOptions> for ClientOptions {
             top_k: o.sampling.top_k,
             top_p: o.sampling.top_p,
             greedy: o.sampling.greedy,
+            best_of: o.best_of,
         }
     }
 }

@@ -71,6 +71,7 @@ pub(in crate::eval) fn caption_task(
             samples: 1,
             seed: phase_seed(cx.options.seed, phase, i),
             sampling: SamplingParams::greedy(),
+            best_of: 1,
         });
         owners.push(i);
     }

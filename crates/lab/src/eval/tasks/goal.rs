@@ -71,6 +71,7 @@ pub(in crate::eval) fn goal_reaching(cx: &Context, data: &EvalData) -> GoalRepor
                 samples: per_cell,
                 seed: phase_seed(cx.options.seed, Phase::Goal, i),
                 sampling: cx.options.sampling,
+                best_of: 1,
             })
             .collect();
         let label = match replan_tokens {

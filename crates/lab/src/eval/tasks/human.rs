@@ -152,6 +152,11 @@ pub(in crate::eval) fn human_task(
         samples,
         seed: phase_seed(cx.options.seed, phase, i),
         sampling: cx.options.sampling,
+        best_of: if task == Task::Human {
+            cx.options.best_of
+        } else {
+            1
+        },
     };
     let jobs: Vec<Job> = prompts
         .iter()

@@ -90,6 +90,7 @@ pub(in crate::eval) fn text_to_robot(
         samples,
         seed: phase_seed(cx.options.seed, phase, i),
         sampling: cx.options.sampling,
+        best_of: cx.options.best_of,
     };
     let text = |s: &crate::data::RobotSample| {
         s.captions
@@ -208,6 +209,7 @@ pub(in crate::eval) fn text_to_robot(
                 samples: 1,
                 seed: phase_seed(cx.options.seed, Phase::BackTranslation, i),
                 sampling: SamplingParams::greedy(),
+                best_of: 1,
             });
             back_owner.push(i);
         }
