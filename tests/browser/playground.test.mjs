@@ -566,6 +566,23 @@ async function playgroundChecks(page, baseUrl, shots, authHeaders) {
 
   });
 
+  // ---------------------------------------------------------------- best of N
+  await step('text to robot motion, best of 3 (not streamed)', async () => {
+    await page.fill('[data-testid="opt-n"]', '1');
+    await page.fill('[data-testid="opt-best-of"]', '3');
+    await page.click('[data-testid="robot-run"]');
+    const state = await waitDone(page, 'robot');
+    await page.fill('[data-testid="opt-best-of"]', '1');
+    if (!check('best-of request finishes', state === 'done', `state ${state}: ${await errorText(page, 'robot')}`)) return;
+    const expected = await api(baseUrl, '/v1/robot/motion', { text: ROBOT_TEXT, options: { seed: SEED, n: 1, best_of: 3 } });
+    if (!check('direct best-of API call answers 200', expected.status === 200, `HTTP ${expected.status}: ${expected.text.slice(0, 200)}`)) return;
+    const chunks = Number(await page.getAttribute('[data-testid="robot-result"]', 'data-chunks'));
+    check('a best-of request is not streamed', chunks === 0, `${chunks} chunk events`);
+    const panel = page.locator('[data-testid="robot-samples"] [data-testid="robot-sample"]').nth(0);
+    const points = Number(await panel.getAttribute('data-path-points'));
+    check('the kept candidate is the API\'s', points === expected.json.samples[0].path.length, `${points} drawn, API path has ${expected.json.samples[0].path.length}`, `${points}`);
+  });
+
   // ---------------------------------------------------------------- human
   let humanFrames = 0;
   let bvhPath = '';

@@ -7,9 +7,9 @@ import { GoalGridView, RobotSamplePanel } from './robot.js';
 import { SkeletonViewer } from './skeleton.js';
 
 const TASKS = {
-  robot: { endpoint: '/v1/robot/motion', kind: 'robot', limit: 'max_robot_tokens', stream: true },
+  robot: { endpoint: '/v1/robot/motion', kind: 'robot', limit: 'max_robot_tokens', stream: true, bestOf: true },
   goal: { endpoint: '/v1/robot/goal', kind: 'robot', limit: 'max_robot_tokens', stream: true },
-  human: { endpoint: '/v1/human/motion', kind: 'human', limit: 'max_human_tokens', stream: true },
+  human: { endpoint: '/v1/human/motion', kind: 'human', limit: 'max_human_tokens', stream: true, bestOf: true },
   answer: { endpoint: '/v1/human/answer', kind: 'human', limit: 'max_human_tokens', stream: true },
   'caption-human': { endpoint: '/v1/human/caption', kind: 'caption-human', limit: 'max_caption_tokens', stream: false },
   'caption-robot': { endpoint: '/v1/robot/caption', kind: 'caption-robot', limit: 'max_caption_tokens', stream: false },
@@ -61,10 +61,12 @@ function ms(v) {
 
 // ------------------------------------------------------------------ options
 
-function readOptions() {
+// The task's options; best_of only where the task ranks candidates.
+function readOptions(task) {
   const options = {};
   const sampling = {};
   const n = numberValue($('#opt-n'));
+  const bestOf = TASKS[task].bestOf ? numberValue($('#opt-best-of')) : undefined;
   const seed = numberValue($('#opt-seed'));
   const maxTokens = numberValue($('#opt-max-tokens'));
   const minTokens = numberValue($('#opt-min-tokens'));
@@ -72,6 +74,7 @@ function readOptions() {
   const topK = numberValue($('#opt-top-k'));
   const topP = numberValue($('#opt-top-p'));
   if (n !== undefined) options.n = n;
+  if (bestOf !== undefined && bestOf !== 1) options.best_of = bestOf;
   if (seed !== undefined) options.seed = seed;
   if (maxTokens !== undefined) options.max_tokens = maxTokens;
   if (minTokens !== undefined) options.min_tokens = minTokens;
@@ -100,6 +103,12 @@ function placeOptions(task) {
     hint.textContent = '';
   }
   $('.stream-option').hidden = !TASKS[task].stream;
+  $('.best-of-option').hidden = !TASKS[task].bestOf;
+}
+
+// Best of N answers once all candidates are done, so such a request is never streamed.
+function streams(options) {
+  return $('#opt-stream').checked && !(options.best_of > 1);
 }
 
 // ------------------------------------------------------------------ result panel plumbing
@@ -235,7 +244,7 @@ function robotPanels(task) {
 async function runRobot(task) {
   const s = state[task];
   const form = s.parts.form;
-  const options = readOptions();
+  const options = readOptions(task);
   let body;
   if (task === 'robot') {
     body = { text: form.elements.text.value };
@@ -245,7 +254,7 @@ async function runRobot(task) {
     body = { cell: cell === undefined ? null : cell };
   }
   if (Object.keys(options).length) body.options = options;
-  const stream = $('#opt-stream').checked;
+  const stream = streams(options);
   const panels = robotPanels(task);
   panels.reset();
   if (task === 'goal') s.grid.setResult(null);
@@ -347,10 +356,10 @@ function rememberHuman(task) {
 async function runHuman(task) {
   const s = state[task];
   const form = s.parts.form;
-  const options = readOptions();
+  const options = readOptions(task);
   const body = task === 'human' ? { text: form.elements.text.value } : { question: form.elements.question.value };
   if (Object.keys(options).length) body.options = options;
-  const stream = $('#opt-stream').checked;
+  const stream = streams(options);
   const list = humanSampleList(task);
   s.selected = 0;
   s.response = null;
@@ -509,7 +518,7 @@ async function runCaption(task) {
     return;
   }
   const body = task === 'caption-human' ? { joints: input.joints } : { velocities: input.velocities };
-  const options = readOptions();
+  const options = readOptions(task);
   if (Object.keys(options).length) body.options = options;
   setStatus(task, 'Captioning…');
   const response = await run(task, body, { stream: false });
