@@ -661,7 +661,8 @@ components:
           description: |-
             Text-to-robot and text-to-human requests without streaming: candidates drawn per
             sample, of which the one the model itself captions most likely back to the request's
-            text is returned (`n` x `best_of` at most 32; usage counts every candidate). Default 1.
+            text is returned (at most GET /v1/models' `limits.max_samples`, like `n`; held to
+            `max_samples` / `n`, see `stats.best_of`; usage counts every candidate). Default 1.
           maximum: 32
           minimum: 1
       additionalProperties: false
@@ -802,15 +803,27 @@ components:
         stream:
           type: boolean
       additionalProperties: false
-      not:
-        required:
-        - format
-        - stream
-        properties:
-          format:
-            const: bvh
-          stream:
-            const: true
+      allOf:
+      - not:
+          required:
+          - format
+          - stream
+          properties:
+            format:
+              const: bvh
+            stream:
+              const: true
+      - not:
+          required:
+          - options
+          properties:
+            options:
+              required:
+              - best_of
+              properties:
+                best_of:
+                  type: integer
+                  minimum: 2
     HumanCaptionRequest:
       type: object
       properties:
@@ -883,6 +896,17 @@ components:
         properties:
           tokens:
             type: array
+      not:
+        required:
+        - options
+        properties:
+          options:
+            required:
+            - best_of
+            properties:
+              best_of:
+                type: integer
+                minimum: 2
     HumanFormat:
       type: string
       enum:
@@ -912,15 +936,30 @@ components:
         stream:
           type: boolean
       additionalProperties: false
-      not:
-        required:
-        - format
-        - stream
-        properties:
-          format:
-            const: bvh
-          stream:
-            const: true
+      allOf:
+      - not:
+          required:
+          - format
+          - stream
+          properties:
+            format:
+              const: bvh
+            stream:
+              const: true
+      - not:
+          required:
+          - options
+          - stream
+          properties:
+            options:
+              required:
+              - best_of
+              properties:
+                best_of:
+                  type: integer
+                  minimum: 2
+            stream:
+              const: true
     HumanMotionResponse:
       type: object
       required:
@@ -1120,6 +1159,7 @@ components:
       - prompt_tokens
       - prompt_truncated
       - replaced_words
+      - best_of
       - generated_tokens
       - queue_ms
       - inference_ms
@@ -1140,6 +1180,12 @@ components:
           description: |-
             Words of the text that the model never read in training, each replaced by a synonym
             that it did read (the bundle's `synonyms.tsv`), in the order they occur.
+        best_of:
+          type: integer
+          description: |-
+            Candidates drawn per returned sample (`options.best_of`, held to 32 / `n` and to the
+            server's batch); the token counts include every candidate.
+          minimum: 0
         generated_tokens:
           type: integer
           minimum: 0
@@ -1199,6 +1245,17 @@ components:
         properties:
           tokens:
             type: array
+      not:
+        required:
+        - options
+        properties:
+          options:
+            required:
+            - best_of
+            properties:
+              best_of:
+                type: integer
+                minimum: 2
     RobotGoalRequest:
       type: object
       properties:
@@ -1242,6 +1299,17 @@ components:
         properties:
           cell:
             type: integer
+      not:
+        required:
+        - options
+        properties:
+          options:
+            required:
+            - best_of
+            properties:
+              best_of:
+                type: integer
+                minimum: 2
     RobotMotionRequest:
       type: object
       required:
@@ -1268,6 +1336,20 @@ components:
           type: boolean
           description: Send server-sent events as motion is decoded.
       additionalProperties: false
+      not:
+        required:
+        - options
+        - stream
+        properties:
+          options:
+            required:
+            - best_of
+            properties:
+              best_of:
+                type: integer
+                minimum: 2
+          stream:
+            const: true
     RobotMotionResponse:
       type: object
       required:

@@ -260,8 +260,8 @@ async fn invalid_requests_get_clear_errors() {
         ),
         (
             "/v1/robot/motion",
-            json!({"text": "go", "options": {"n": 8, "best_of": 5}}),
-            "n x best_of at most 32",
+            json!({"text": "go", "options": {"best_of": 33}}),
+            "best_of must be",
         ),
         (
             "/v1/robot/motion",
@@ -581,7 +581,19 @@ async fn best_of_keeps_one_of_the_candidates_that_plain_samples_of_the_same_seed
             ranked["stats"]["generated_tokens"], plain["stats"]["generated_tokens"],
             "usage counts every candidate"
         );
+        assert_eq!(ranked["stats"]["best_of"], 3);
+        assert_eq!(plain["stats"]["best_of"], 1);
     }
+    // 8 x 5 candidates would pass the 32 a request may decode: best_of is held to 4.
+    let (status, held) = server
+        .post(
+            "/v1/robot/motion",
+            json!({"text": "go", "options": {"n": 8, "best_of": 5, "max_tokens": 4}}),
+        )
+        .await;
+    assert_eq!(status, 200, "{held}");
+    assert_eq!(held["stats"]["best_of"], 4);
+    assert_eq!(held["samples"].as_array().unwrap().len(), 8);
 }
 
 #[tokio::test]

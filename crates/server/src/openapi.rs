@@ -134,6 +134,7 @@ pub fn document(limits: &BundleLimits) -> Value {
     };
     edit("GenerationOptions", &|s| {
         s["properties"]["n"]["maximum"] = json!(limits.max_samples);
+        s["properties"]["best_of"]["maximum"] = json!(limits.max_samples);
         // Seeds are unsigned 64-bit: all of int64's range and the half above it.
         let seed = s["properties"]["seed"]
             .as_object_mut()
@@ -154,16 +155,40 @@ pub fn document(limits: &BundleLimits) -> Value {
             s["properties"][axis]["exclusiveMaximum"] = json!(limits.goal_half_m);
         }
     });
-    for name in ["HumanMotionRequest", "HumanAnswerRequest"] {
-        edit(name, &|s| {
-            // A BVH file is one document; it cannot be streamed as events.
-            s["not"] = json!({
-                "required": ["format", "stream"],
-                "properties": {"format": {"const": "bvh"}, "stream": {"const": true}},
-            });
-        });
+    // A BVH file is one document; it cannot be streamed as events.
+    let bvh_stream = json!({
+        "required": ["format", "stream"],
+        "properties": {"format": {"const": "bvh"}, "stream": {"const": true}},
+    });
+    // Which of best_of's candidates is kept is known only once all are done.
+    let ranked_stream = json!({
+        "required": ["options", "stream"],
+        "properties": {"options": ranked(), "stream": {"const": true}},
+    });
+    let ranked_options = json!({"required": ["options"], "properties": {"options": ranked()}});
+    edit("RobotMotionRequest", &|s| s["not"] = ranked_stream.clone());
+    edit("HumanMotionRequest", &|s| {
+        s["allOf"] = json!([{"not": bvh_stream}, {"not": ranked_stream}]);
+    });
+    edit("HumanAnswerRequest", &|s| {
+        s["allOf"] = json!([{"not": bvh_stream}, {"not": ranked_options}]);
+    });
+    for name in [
+        "RobotGoalRequest",
+        "HumanCaptionRequest",
+        "RobotCaptionRequest",
+    ] {
+        edit(name, &|s| s["not"] = ranked_options.clone());
     }
     doc
+}
+
+/// Generation options that rank candidates: only text-to-motion requests, unstreamed, do.
+fn ranked() -> Value {
+    json!({
+        "required": ["best_of"],
+        "properties": {"best_of": {"type": "integer", "minimum": 2}},
+    })
 }
 
 fn human_caption(s: &mut Value, limits: &MotionLimits) {
@@ -272,6 +297,23 @@ mod tests {
                 .len(),
             2
         );
-        assert!(schema("HumanMotionRequest")["not"].is_object());
+        assert_eq!(
+            schema("HumanMotionRequest")["allOf"]
+                .as_array()
+                .unwrap()
+                .len(),
+            2
+        );
+        for name in [
+            "RobotMotionRequest",
+            "RobotGoalRequest",
+            "RobotCaptionRequest",
+        ] {
+            assert!(schema(name)["not"].is_object(), "{name}");
+        }
+        assert_eq!(
+            schema("GenerationOptions")["properties"]["best_of"]["maximum"],
+            json!(limits.max_samples)
+        );
     }
 }

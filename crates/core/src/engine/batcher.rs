@@ -118,6 +118,8 @@ pub struct RequestStats {
     pub prompt_truncated: bool,
     /// Words of the text the model never read, and the synonyms it read instead.
     pub replaced_words: Vec<Replacement>,
+    /// Candidates drawn per returned sample (every one counted in the token figures).
+    pub best_of: usize,
     pub generated_tokens: usize,
     pub queue_ms: f64,
     pub inference_ms: f64,
@@ -296,7 +298,14 @@ impl Engine {
         if self.state.stopped.load(Ordering::SeqCst) {
             return Err(EngineError::Internal("the model thread stopped".into()));
         }
-        let checked: CheckedRequest = request.check(&self.bundle)?;
+        let mut checked: CheckedRequest = request.check(&self.bundle)?;
+        if checked.params.best_of > self.config.max_batch_size {
+            return Err(EngineError::TooManySamples {
+                needed: checked.params.best_of,
+                max: self.config.max_batch_size,
+            });
+        }
+        checked.hold_candidates(self.config.max_batch_size);
         if delivery.stream && checked.rerank.is_some() {
             return Err(EngineError::Invalid(GenerateError::Invalid(
                 "best_of cannot be streamed: which candidate is kept is known only once all are done".into(),

@@ -57,7 +57,7 @@ pub fn generate<T: TaskOutput>(
     let prompt_tokens = sequences.iter().map(Sequence::prompt_len).sum();
     let generated_tokens = sequences.iter().map(|s| s.generated.len()).sum();
     if let Some(rerank) = &checked.rerank {
-        let kept = rerank.choose(bundle, &mut stepper, &sequences)?;
+        let kept = rerank.choose(bundle, &mut stepper, &sequences, checked.params.best_of)?;
         sequences = keep(sequences, &kept);
     }
     let options = FinishOptions {
@@ -76,6 +76,7 @@ pub fn generate<T: TaskOutput>(
             prompt_tokens,
             prompt_truncated: checked.prompt_truncated,
             replaced_words: checked.replaced_words.clone(),
+            best_of: checked.params.best_of,
             generated_tokens,
             queue_ms: 0.0,
             inference_ms: elapsed,

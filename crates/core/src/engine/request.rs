@@ -75,7 +75,10 @@ pub struct GenerationParams {
     /// Content tokens before the answer may end (motion codes: 0.2 s each).
     pub min_new_tokens: Option<usize>,
     /// Candidates drawn per returned sample; the one the model captions most likely back to
-    /// the request's text is kept (see [`super::rerank`]). 1: no ranking.
+    /// the request's text is kept (see [`super::rerank`]). 1: no ranking. At most
+    /// [`MAX_SAMPLES`], like `samples`; `samples` x `best_of` is held to [`MAX_SAMPLES`] (and
+    /// to the engine's batch) by drawing fewer candidates, as lengths are held to the task's
+    /// limit.
     pub best_of: usize,
 }
 
@@ -174,8 +177,8 @@ pub struct CheckedRequest {
     pub params: GenerationParams,
     length: AnswerLength,
     prompt: CheckedPrompt,
-    /// Prompt plus answer limit of every sample, known before any encoding.
-    token_budget: usize,
+    /// Prompt plus answer limit of one sequence, known before any encoding.
+    sequence_budget: usize,
     /// The goal cell of a goal request.
     pub goal_cell: Option<u32>,
     /// A goal request in receding horizon.
@@ -215,12 +218,7 @@ impl<T> TaskRequest<T> {
                 let (tokens, read) = text_prompt(bundle, self.task, self.gait, &text)?;
                 prompt_truncated = read < text.len();
                 if params.best_of > 1 {
-                    rerank = Some(Rerank::new(
-                        bundle,
-                        self.task,
-                        &text[..read],
-                        params.best_of,
-                    )?);
+                    rerank = Some(Rerank::new(bundle, self.task, &text[..read])?);
                 }
                 let len = tokens.len();
                 (CheckedPrompt::Tokens(tokens), len)
@@ -285,10 +283,10 @@ impl<T> TaskRequest<T> {
                 "the prompt is {prompt_len} tokens long, at most {max_prompt} are accepted"
             )));
         }
-        Ok(CheckedRequest {
+        let mut checked = CheckedRequest {
             task: self.task,
             gait: self.gait,
-            token_budget: params.samples * params.best_of * (prompt_len + length.max),
+            sequence_budget: prompt_len + length.max,
             params,
             length,
             prompt,
@@ -297,7 +295,9 @@ impl<T> TaskRequest<T> {
             prompt_truncated,
             replaced_words,
             rerank,
-        })
+        };
+        checked.hold_candidates(MAX_SAMPLES);
+        Ok(checked)
     }
 }
 
@@ -371,9 +371,19 @@ impl CheckedRequest {
         self.params.samples * self.params.best_of
     }
 
-    /// Prompt plus answer limit, summed over the samples.
+    /// Prompt plus answer limit, summed over the sequences.
     pub fn token_budget(&self) -> usize {
-        self.token_budget
+        self.sequence_count() * self.sequence_budget
+    }
+
+    /// Draws fewer candidates per sample where `samples` x `best_of` would pass `capacity`
+    /// sequences (at least one each), as lengths are held to the task's limit.
+    pub fn hold_candidates(&mut self, capacity: usize) {
+        let params = &mut self.params;
+        params.best_of = params.best_of.min((capacity / params.samples).max(1));
+        if params.best_of == 1 {
+            self.rerank = None;
+        }
     }
 
     /// The sequences to decode (`best_of` candidates per sample, each with its own seed, a
@@ -477,10 +487,10 @@ fn check_params(
             params.samples
         )));
     }
-    if params.best_of == 0 || params.samples * params.best_of > MAX_SAMPLES {
+    if params.best_of == 0 || params.best_of > MAX_SAMPLES {
         return Err(invalid(format!(
-            "best_of must be at least 1 and n x best_of at most {MAX_SAMPLES}, got best_of {} with n {}",
-            params.best_of, params.samples
+            "best_of must be between 1 and {MAX_SAMPLES}, got {}",
+            params.best_of
         )));
     }
     if params.best_of > 1 && !matches!(task, Task::Robot | Task::Human) {
@@ -800,13 +810,13 @@ mod tests {
         assert!(plain.rerank.is_none());
         let (sequences, _) = checked.sequences(&bundle).unwrap();
         assert_eq!(sequences.len(), 6);
-        for (params, needle) in [
-            (params(1, 0), "best_of must be"),
-            (params(8, 5), "at most 32"),
-        ] {
-            let err = robot("walk", params).check(&bundle).unwrap_err();
-            assert!(err.to_string().contains(needle), "{err}");
-        }
+        let err = robot("walk", params(1, 0)).check(&bundle).unwrap_err();
+        assert!(err.to_string().contains("best_of must be"), "{err}");
+        let mut held = robot("walk", params(8, 5)).check(&bundle).unwrap();
+        assert_eq!((held.params.best_of, held.sequence_count()), (4, 32));
+        held.hold_candidates(12);
+        assert_eq!((held.params.best_of, held.sequence_count()), (1, 8));
+        assert!(held.rerank.is_none(), "one candidate is not ranked");
         let ranked = params(1, 2);
         let refused = [
             TaskRequest::goal(Goal::Cell(3), ranked)

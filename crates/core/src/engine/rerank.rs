@@ -16,17 +16,11 @@ use crate::model::template::{Task, TaskInput, TemplateError};
 pub struct Rerank {
     caption: Task,
     text: Vec<u32>,
-    best_of: usize,
 }
 
 impl Rerank {
-    /// For `best_of` candidates per sample of a text-to-robot or text-to-human request.
-    pub(crate) fn new(
-        bundle: &ModelBundle,
-        task: Task,
-        text: &str,
-        best_of: usize,
-    ) -> Result<Self, GenerateError> {
+    /// For the candidates of a text-to-robot or text-to-human request.
+    pub(crate) fn new(bundle: &ModelBundle, task: Task, text: &str) -> Result<Self, GenerateError> {
         let caption = match task {
             Task::Robot => Task::CaptionRobot,
             Task::Human => Task::CaptionHuman,
@@ -37,11 +31,7 @@ impl Rerank {
             }
         };
         let text = bundle.text.encode(text).map_err(TemplateError::from)?;
-        Ok(Self {
-            caption,
-            text,
-            best_of,
-        })
+        Ok(Self { caption, text })
     }
 
     /// Of every `best_of` consecutive candidates (one sample's), the index of the one that
@@ -52,10 +42,11 @@ impl Rerank {
         bundle: &ModelBundle,
         stepper: &mut Stepper<'_>,
         candidates: &[Sequence],
+        best_of: usize,
     ) -> Result<Vec<usize>, GenerateError> {
         let scores = self.scores(bundle, stepper, candidates)?;
         Ok(scores
-            .chunks(self.best_of)
+            .chunks(best_of)
             .enumerate()
             .map(|(group, chunk)| {
                 let mut top = 0;
@@ -64,7 +55,7 @@ impl Rerank {
                         top = i;
                     }
                 }
-                group * self.best_of + top
+                group * best_of + top
             })
             .collect())
     }

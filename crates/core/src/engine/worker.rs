@@ -639,7 +639,12 @@ impl Worker {
             return Some(r);
         };
         match guarded("ranking the candidates", || {
-            rerank.choose(&self.bundle, stepper, &r.sequences)
+            rerank.choose(
+                &self.bundle,
+                stepper,
+                &r.sequences,
+                r.queued.checked.params.best_of,
+            )
         }) {
             Ok(kept) => {
                 r.usage_of_all_candidates = Some(TokenUsage::of(&r.sequences));
@@ -726,6 +731,7 @@ fn stats(r: &Running, now: Instant) -> RequestStats {
         prompt_tokens: usage.prompt_tokens,
         prompt_truncated: q.checked.prompt_truncated,
         replaced_words: q.checked.replaced_words.clone(),
+        best_of: q.checked.params.best_of,
         generated_tokens: usage.generated_tokens,
         queue_ms: ms(r.admitted.duration_since(q.submitted)),
         inference_ms: ms(now.duration_since(r.admitted)),

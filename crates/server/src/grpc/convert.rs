@@ -91,6 +91,7 @@ fn stats_pb<T>(r: &Report<T>) -> pb::Stats {
             })
             .collect(),
         generated_tokens: s.generated_tokens as u32,
+        best_of: s.best_of as u32,
         queue_ms: s.queue_ms,
         inference_ms: s.inference_ms,
         total_ms: s.total_ms,

@@ -60,7 +60,8 @@ pub struct GenerationOptions {
     pub sampling: Sampling,
     /// Text-to-robot and text-to-human requests without streaming: candidates drawn per
     /// sample, of which the one the model itself captions most likely back to the request's
-    /// text is returned (`n` x `best_of` at most 32; usage counts every candidate). Default 1.
+    /// text is returned (at most GET /v1/models' `limits.max_samples`, like `n`; held to
+    /// `max_samples` / `n`, see `stats.best_of`; usage counts every candidate). Default 1.
     #[schema(minimum = 1, maximum = 32)]
     #[serde(default, deserialize_with = "json_rules::option")]
     pub best_of: Option<usize>,
@@ -385,6 +386,9 @@ pub struct RequestStats {
     /// Words of the text that the model never read in training, each replaced by a synonym
     /// that it did read (the bundle's `synonyms.tsv`), in the order they occur.
     pub replaced_words: Vec<ReplacedWord>,
+    /// Candidates drawn per returned sample (`options.best_of`, held to 32 / `n` and to the
+    /// server's batch); the token counts include every candidate.
+    pub best_of: usize,
     pub generated_tokens: usize,
     pub queue_ms: f64,
     pub inference_ms: f64,
@@ -398,6 +402,7 @@ impl<T> From<&Report<T>> for RequestStats {
             prompt_tokens: s.prompt_tokens,
             prompt_truncated: s.prompt_truncated,
             replaced_words: s.replaced_words.iter().map(ReplacedWord::from).collect(),
+            best_of: s.best_of,
             generated_tokens: s.generated_tokens,
             queue_ms: s.queue_ms,
             inference_ms: s.inference_ms,
