@@ -10,10 +10,12 @@ use super::stepper::{Sequence, Stepper};
 use crate::model::bundle::ModelBundle;
 use crate::model::template::{Task, TaskInput, TemplateError};
 
-/// How a request's candidates are ranked: the captioning task that reads its motions back and
-/// the text (as the model read it, synonyms applied) they are scored against.
+/// How a request's candidates are ranked: the task that wrote them, the captioning task that
+/// reads their motions back and the text (as the model read it, synonyms applied) they are
+/// scored against.
 #[derive(Debug, Clone)]
 pub struct Rerank {
+    task: Task,
     caption: Task,
     text: Vec<u32>,
 }
@@ -31,7 +33,11 @@ impl Rerank {
             }
         };
         let text = bundle.text.encode(text).map_err(TemplateError::from)?;
-        Ok(Self { caption, text })
+        Ok(Self {
+            task,
+            caption,
+            text,
+        })
     }
 
     /// Of every `best_of` consecutive candidates (one sample's), the index of the one that
@@ -68,7 +74,7 @@ impl Rerank {
         candidates: &[Sequence],
     ) -> Result<Vec<f32>, GenerateError> {
         let template = &bundle.template;
-        let range = template.content_range(candidates.first().map_or(Task::Robot, |s| s.task));
+        let range = template.content_range(self.task);
         let prompts: Vec<Option<Vec<u32>>> = candidates
             .iter()
             .map(|s| {

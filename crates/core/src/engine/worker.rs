@@ -290,21 +290,22 @@ impl Worker {
             }
             keep
         });
-        let mut samples: usize = running.iter().map(|r| r.sequences.len()).sum();
+        let mut batch_sequences: usize = running.iter().map(|r| r.sequences.len()).sum();
         let mut tokens: usize = running
             .iter()
             .map(|r| r.queued.checked.token_budget())
             .sum();
         while let Some(next) = waiting.front() {
             let budget = next.checked.token_budget();
-            let fits = samples + next.checked.sequence_count() <= self.config.max_batch_size
+            let fits = batch_sequences + next.checked.sequence_count()
+                <= self.config.max_batch_size
                 && (running.is_empty() || tokens + budget <= self.config.max_batch_tokens);
             if !fits {
                 break;
             }
             let q = waiting.pop_front().expect("front exists");
             self.leave_queue();
-            samples += q.checked.sequence_count();
+            batch_sequences += q.checked.sequence_count();
             tokens += budget;
             let queue_time = now.duration_since(q.submitted);
             metrics::histogram!("motionglot_queue_duration_seconds")
