@@ -23,3 +23,14 @@ pub fn fixtures_dir() -> Option<PathBuf> {
         None
     }
 }
+
+/// A random bundle of the tiny preset, written to a temporary folder (kept alive by the first
+/// value) and loaded back as the service loads one.
+pub fn random_tiny_bundle(seed: u64) -> (tempfile::TempDir, crate::model::bundle::ModelBundle) {
+    let dir = tempfile::tempdir().unwrap();
+    let bundle = crate::model::presets::random_bundle(crate::model::presets::Preset::Tiny, seed)
+        .unwrap()
+        .write(dir.path())
+        .unwrap();
+    (dir, bundle)
+}

@@ -670,16 +670,9 @@ fn encode_flat(
 mod tests {
     use super::*;
     use crate::engine::output::RobotSample;
-    use crate::model::presets::{random_bundle, Preset};
 
     fn bundle() -> (tempfile::TempDir, ModelBundle) {
-        let dir = tempfile::tempdir().unwrap();
-        random_bundle(Preset::Tiny, 3)
-            .unwrap()
-            .write(dir.path())
-            .unwrap();
-        let bundle = ModelBundle::load(dir.path(), &candle_core::Device::Cpu).unwrap();
-        (dir, bundle)
+        crate::test_support::random_tiny_bundle(3)
     }
 
     fn robot(text: &str, params: GenerationParams) -> TaskRequest<RobotSample> {

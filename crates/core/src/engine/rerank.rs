@@ -122,16 +122,10 @@ mod tests {
     use super::*;
     use crate::engine::generate::generate;
     use crate::engine::request::{GenerationParams, TaskRequest};
-    use crate::model::presets::{random_bundle, Preset};
 
     #[test]
     fn each_sample_is_its_best_scoring_candidate() {
-        let dir = tempfile::tempdir().unwrap();
-        random_bundle(Preset::Tiny, 5)
-            .unwrap()
-            .write(dir.path())
-            .unwrap();
-        let bundle = ModelBundle::load(dir.path(), &candle_core::Device::Cpu).unwrap();
+        let (_dir, bundle) = crate::test_support::random_tiny_bundle(5);
         let text = "turn left and walk forward";
         let params = |samples, best_of| GenerationParams {
             samples,

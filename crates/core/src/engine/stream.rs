@@ -328,15 +328,9 @@ fn merge(first: Option<MotionChunk>, second: Option<MotionChunk>) -> Option<Moti
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::presets::{random_bundle, Preset};
 
     fn bundle() -> (tempfile::TempDir, ModelBundle) {
-        let dir = tempfile::tempdir().unwrap();
-        let bundle = random_bundle(Preset::Tiny, 5)
-            .unwrap()
-            .write(dir.path())
-            .unwrap();
-        (dir, bundle)
+        crate::test_support::random_tiny_bundle(5)
     }
 
     /// One sample's steps: a code (or the end token: None) per step; the last step ends it.
