@@ -298,6 +298,12 @@ impl Engine {
         if self.state.stopped.load(Ordering::SeqCst) {
             return Err(EngineError::Internal("the model thread stopped".into()));
         }
+        // Asked of the request as sent: holding best_of to the batch must not let a stream in.
+        if delivery.stream && request.params.best_of > 1 {
+            return Err(EngineError::Invalid(GenerateError::Invalid(
+                "best_of cannot be streamed: which candidate is kept is known only once all are done".into(),
+            )));
+        }
         let mut checked: CheckedRequest = request.check(&self.bundle)?;
         if checked.params.best_of > self.config.max_batch_size {
             return Err(EngineError::TooManySamples {
@@ -306,11 +312,6 @@ impl Engine {
             });
         }
         checked.hold_candidates(self.config.max_batch_size);
-        if delivery.stream && checked.rerank.is_some() {
-            return Err(EngineError::Invalid(GenerateError::Invalid(
-                "best_of cannot be streamed: which candidate is kept is known only once all are done".into(),
-            )));
-        }
         if checked.sequence_count() > self.config.max_batch_size {
             return Err(EngineError::TooManySamples {
                 needed: checked.sequence_count(),
