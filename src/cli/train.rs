@@ -1,4 +1,4 @@
-//! `motionglot train vqvae|gpt|export|synonyms`: the training pipeline (see
+//! `motionglot train vqvae|gpt|export|grow|synonyms`: the training pipeline (see
 //! `motionglot_lab::train`).
 
 use std::path::{Path, PathBuf};
@@ -32,6 +32,10 @@ pub enum TrainCommand {
     Gpt(GptArgs),
     /// Copy a stage-2 checkpoint into a clean bundle directory (validated on write).
     Export(ExportArgs),
+    /// Write a deeper copy of a bundle or checkpoint that computes what it did (each layer
+    /// followed by copies of itself with zero output projections), to train on with
+    /// `train gpt --init-from`.
+    Grow(GrowArgs),
     /// Write a bundle's synonyms.tsv: the thesaurus words its training texts never use, each
     /// with a synonym they do use (text prompts are rewritten with it).
     Synonyms(SynonymsArgs),
@@ -140,8 +144,12 @@ pub struct GptArgs {
     #[arg(long, default_value_t = 1234)]
     seed: u64,
     /// Continue from the checkpoint in --out (its tokenizer and config) up to --steps.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "init_from")]
     resume: bool,
+    /// Start from the weights, tokenizer and config of this bundle or checkpoint directory
+    /// (the shape options are then its own), with a schedule of this run's own.
+    #[arg(long)]
+    init_from: Option<PathBuf>,
     #[arg(long, default_value_t = 4)]
     n_layer: usize,
     #[arg(long, default_value_t = 192)]
@@ -214,6 +222,18 @@ fn parse_task_weight(arg: &str) -> Result<(String, f64), String> {
 }
 
 #[derive(Args)]
+pub struct GrowArgs {
+    /// A bundle or stage-2 checkpoint directory.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    #[arg(long)]
+    out: PathBuf,
+    /// Layers of the grown GPT (at least the checkpoint's).
+    #[arg(long)]
+    n_layer: usize,
+}
+
+#[derive(Args)]
 pub struct ExportArgs {
     /// A stage-2 checkpoint directory.
     #[arg(long)]
@@ -235,6 +255,7 @@ pub fn run(command: TrainCommand) -> anyhow::Result<()> {
         TrainCommand::Vqvae(args) => train_vq(args),
         TrainCommand::Gpt(args) => train_gpt(args),
         TrainCommand::Export(args) => export(args),
+        TrainCommand::Grow(args) => grow(args),
         TrainCommand::Synonyms(args) => {
             let count = write_synonyms(&args.bundle, &args.data)?;
             print_json(&serde_json::json!({ "bundle": args.bundle, "synonyms": count }))
@@ -316,15 +337,22 @@ fn train_gpt(args: GptArgs) -> anyhow::Result<()> {
     let human = vqvae::load_checkpoint(&args.human_vqvae)?;
     let robot = vqvae::load_checkpoint(&args.robot_vqvae)?;
     let resuming = args.resume && args.out.join(gpt::STATE_FILE).is_file();
-    let (config, tokenizer) = if resuming {
-        let config = bundle::read_config(&args.out.join(bundle::CONFIG_FILE))?;
-        let path = args.out.join(bundle::TOKENIZER_FILE);
-        let tokenizer = tokenizers::Tokenizer::from_file(&path)
-            .map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+    let start = match (&args.init_from, resuming) {
+        (Some(dir), _) => gpt::GptStart::From(dir),
+        (None, true) => gpt::GptStart::Resume,
+        (None, false) => gpt::GptStart::Fresh,
+    };
+    let earlier = match start {
+        gpt::GptStart::From(dir) => Some(dir),
+        gpt::GptStart::Resume => Some(args.out.as_path()),
+        gpt::GptStart::Fresh => None,
+    };
+    let (config, tokenizer) = if let Some(dir) = earlier {
+        let (config, tokenizer) = read_config_and_tokenizer(dir)?;
         if config.human_vqvae != human.config || config.robot_vqvae != robot.config {
             anyhow::bail!(
                 "{}: the checkpoint was trained with other VQ-VAE architectures",
-                args.out.display()
+                dir.display()
             );
         }
         (config, tokenizer)
@@ -440,22 +468,52 @@ fn train_gpt(args: GptArgs) -> anyhow::Result<()> {
         task_weights: args.task_weights.into_iter().collect(),
         quiet: args.quiet,
     };
-    let report = gpt::train_gpt(&setup, &train, &val, &opts, &args.out, args.resume)?;
+    let report = gpt::train_gpt(&setup, &train, &val, &opts, &args.out, start)?;
     print_json(&report)
+}
+
+fn read_config_and_tokenizer(dir: &Path) -> anyhow::Result<(BundleConfig, tokenizers::Tokenizer)> {
+    let config = bundle::read_config(&dir.join(bundle::CONFIG_FILE))?;
+    let path = dir.join(bundle::TOKENIZER_FILE);
+    let tokenizer = tokenizers::Tokenizer::from_file(&path)
+        .map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
+    Ok((config, tokenizer))
+}
+
+fn grow(args: GrowArgs) -> anyhow::Result<()> {
+    let dir = &args.checkpoint;
+    let (mut config, tokenizer) = read_config_and_tokenizer(dir)?;
+    let dev = candle_core::Device::Cpu;
+    let read = |file: &str| bundle::read_finite_tensors(&dir.join(file), &dev);
+    let (gpt, grown) =
+        motionglot_lab::train::grow::deepen(&read(bundle::GPT_FILE)?, &config.gpt, args.n_layer)?;
+    let from_layers = config.gpt.n_layer;
+    config.gpt = grown;
+    let parts = BundleParts {
+        config,
+        tokenizer,
+        gpt,
+        human_vqvae: read(bundle::HUMAN_VQVAE_FILE)?,
+        robot_vqvae: read(bundle::ROBOT_VQVAE_FILE)?,
+    };
+    let written = parts.write(&args.out)?;
+    print_json(&serde_json::json!({
+        "bundle": args.out,
+        "from_layers": from_layers,
+        "n_layer": written.config.gpt.n_layer,
+        "bytes": written.size_on_disk(),
+    }))
 }
 
 fn export(args: ExportArgs) -> anyhow::Result<()> {
     let dir = &args.checkpoint;
-    let mut config = bundle::read_config(&dir.join(bundle::CONFIG_FILE))?;
+    let (mut config, tokenizer) = read_config_and_tokenizer(dir)?;
     if let Some(name) = args.name {
         config.name = name;
     }
     if let Some(description) = args.description {
         config.description = description;
     }
-    let path = dir.join(bundle::TOKENIZER_FILE);
-    let tokenizer = tokenizers::Tokenizer::from_file(&path)
-        .map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
     let dev = candle_core::Device::Cpu;
     let read = |file: &str| bundle::read_finite_tensors(&dir.join(file), &dev);
     let parts = BundleParts {

@@ -464,16 +464,28 @@ fn load_optimizer(
     }))
 }
 
-/// Trains (or, with `resume` and a checkpoint in `out`, continues) the GPT-2 of `setup`.
+/// Where a run's GPT weights come from.
+#[derive(Debug, Clone, Copy)]
+pub enum GptStart<'a> {
+    /// Seeded initialisation.
+    Fresh,
+    /// The checkpoint in `out`, continued up to the run's steps (fresh when there is none).
+    Resume,
+    /// The weights of another bundle or checkpoint directory (its `gpt2.safetensors`, of the
+    /// run's shape), with a schedule and optimiser moments of the run's own.
+    From(&'a Path),
+}
+
+/// Trains the GPT-2 of `setup` from `start`, writing checkpoints to `out`.
 pub fn train_gpt(
     setup: &GptSetup,
     train: &[Sequence],
     val: &[Sequence],
     opts: &GptTrainOptions,
     out: &Path,
-    resume: bool,
+    start: GptStart<'_>,
 ) -> anyhow::Result<GptReport> {
-    train_gpt_until(setup, train, val, opts, out, resume, opts.steps)
+    train_gpt_until(setup, train, val, opts, out, start, opts.steps)
 }
 
 /// [`train_gpt`] stopping after step `stop_at` (at most `opts.steps`), as a run killed there
@@ -484,7 +496,7 @@ fn train_gpt_until(
     val: &[Sequence],
     opts: &GptTrainOptions,
     out: &Path,
-    resume: bool,
+    start: GptStart<'_>,
     stop_at: usize,
 ) -> anyhow::Result<GptReport> {
     setup
@@ -507,7 +519,8 @@ fn train_gpt_until(
         ..Default::default()
     };
     let state_path = out.join(STATE_FILE);
-    let (mut state, params, optimizer) = if resume && state_path.is_file() {
+    let resuming = matches!(start, GptStart::Resume) && state_path.is_file();
+    let (mut state, params, optimizer) = if resuming {
         let state: GptState = read_json(&state_path)?;
         let saved = motionglot_core::model::bundle::read_config(
             &out.join(motionglot_core::model::bundle::CONFIG_FILE),
@@ -542,10 +555,24 @@ fn train_gpt_until(
             optimizer_step: 0,
             note: format!(
                 "Loss on answer tokens only. The AdamW moments are in {OPTIMIZER_FILE}, so a \
-                 resumed run continues exactly."
+                 resumed run continues exactly.{}",
+                match start {
+                    GptStart::From(dir) => format!(
+                        " Started from the weights of {} (--init-from), steps counted from 0.",
+                        dir.file_name().unwrap_or_default().to_string_lossy()
+                    ),
+                    GptStart::Fresh | GptStart::Resume => String::new(),
+                }
             ),
         };
-        let params = initial_params(&layout, &setup.config, opts)?;
+        let params = match start {
+            GptStart::From(dir) => {
+                let path = dir.join(GPT_FILE);
+                let tensors = read_finite_tensors(&path, &Device::Cpu)?;
+                layout.flatten(&tensors, &path.display().to_string())?
+            }
+            GptStart::Fresh | GptStart::Resume => initial_params(&layout, &setup.config, opts)?,
+        };
         (state, params, Some(AdamW::new(layout.len(), adam_params)))
     };
     state.options = opts.clone();
@@ -833,7 +860,7 @@ mod tests {
             goal_rms: 0.1,
             ..options(steps)
         };
-        train_gpt(&setup, &seqs, &seqs, &opts, dir.path(), false).unwrap();
+        train_gpt(&setup, &seqs, &seqs, &opts, dir.path(), GptStart::Fresh).unwrap();
         let bundle =
             motionglot_core::model::bundle::ModelBundle::load(dir.path(), &Device::Cpu).unwrap();
         let config = &bundle.config;
@@ -875,7 +902,15 @@ mod tests {
     fn training_lowers_the_loss_and_writes_a_loadable_bundle() {
         let (setup, seqs) = setup();
         let dir = tempfile::tempdir().unwrap();
-        let report = train_gpt(&setup, &seqs, &seqs, &options(30), dir.path(), false).unwrap();
+        let report = train_gpt(
+            &setup,
+            &seqs,
+            &seqs,
+            &options(30),
+            dir.path(),
+            GptStart::Fresh,
+        )
+        .unwrap();
         let state: GptState = read_json(&dir.path().join(STATE_FILE)).unwrap();
         let first = state.history[0].val.unwrap();
         let last = report.val_loss.unwrap();
@@ -889,15 +924,73 @@ mod tests {
     fn resume_continues_from_the_checkpoint() {
         let (setup, seqs) = setup();
         let dir = tempfile::tempdir().unwrap();
-        train_gpt(&setup, &seqs, &seqs, &options(10), dir.path(), false).unwrap();
-        let report = train_gpt(&setup, &seqs, &seqs, &options(20), dir.path(), true).unwrap();
+        train_gpt(
+            &setup,
+            &seqs,
+            &seqs,
+            &options(10),
+            dir.path(),
+            GptStart::Fresh,
+        )
+        .unwrap();
+        let report = train_gpt(
+            &setup,
+            &seqs,
+            &seqs,
+            &options(20),
+            dir.path(),
+            GptStart::Resume,
+        )
+        .unwrap();
         assert_eq!(report.step, 20);
         let state: GptState = read_json(&dir.path().join(STATE_FILE)).unwrap();
         assert_eq!(state.history.len(), 2);
         // A model of another shape is refused.
         let (mut other, _) = (setup.clone(), ());
         other.config.gpt.n_embd = 64;
-        assert!(train_gpt(&other, &seqs, &seqs, &options(30), dir.path(), true).is_err());
+        assert!(train_gpt(
+            &other,
+            &seqs,
+            &seqs,
+            &options(30),
+            dir.path(),
+            GptStart::Resume
+        )
+        .is_err());
+    }
+
+    /// A run from another checkpoint starts from its weights (at learning rate 0 it keeps
+    /// them) with a schedule of its own.
+    #[test]
+    fn a_run_from_another_checkpoint_starts_from_its_weights() {
+        let (setup, seqs) = setup();
+        let (source, tuned) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        train_gpt(
+            &setup,
+            &seqs,
+            &seqs,
+            &options(10),
+            source.path(),
+            GptStart::Fresh,
+        )
+        .unwrap();
+        let still = GptTrainOptions {
+            lr: 0.0,
+            ..options(3)
+        };
+        let from = GptStart::From(source.path());
+        let report = train_gpt(&setup, &seqs, &seqs, &still, tuned.path(), from).unwrap();
+        assert_eq!(report.step, 3);
+        let read = |dir: &Path| read_finite_tensors(&dir.join(GPT_FILE), &Device::Cpu).unwrap();
+        let (a, b) = (read(source.path()), read(tuned.path()));
+        let values = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for (name, tensor) in &a {
+            assert_eq!(values(tensor), values(&b[name]), "{name}");
+        }
+        // Weights of another shape are refused.
+        let mut other = setup.clone();
+        other.config.gpt.n_layer += 1;
+        assert!(train_gpt(&other, &seqs, &seqs, &still, tuned.path(), from).is_err());
     }
 
     /// A resumed run repeats an uninterrupted one bit for bit: parameters, moments and
@@ -907,11 +1000,36 @@ mod tests {
         let (setup, seqs) = setup();
         let (straight, resumed) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
         let opts = options(20);
-        train_gpt(&setup, &seqs, &seqs, &opts, straight.path(), false).unwrap();
-        train_gpt_until(&setup, &seqs, &seqs, &opts, resumed.path(), false, 10).unwrap();
+        train_gpt(
+            &setup,
+            &seqs,
+            &seqs,
+            &opts,
+            straight.path(),
+            GptStart::Fresh,
+        )
+        .unwrap();
+        train_gpt_until(
+            &setup,
+            &seqs,
+            &seqs,
+            &opts,
+            resumed.path(),
+            GptStart::Fresh,
+            10,
+        )
+        .unwrap();
         let state: GptState = read_json(&resumed.path().join(STATE_FILE)).unwrap();
         assert_eq!((state.step, state.optimizer_step), (10, 10));
-        train_gpt(&setup, &seqs, &seqs, &opts, resumed.path(), true).unwrap();
+        train_gpt(
+            &setup,
+            &seqs,
+            &seqs,
+            &opts,
+            resumed.path(),
+            GptStart::Resume,
+        )
+        .unwrap();
         for file in [GPT_FILE, OPTIMIZER_FILE] {
             let read = |dir: &Path| read_finite_tensors(&dir.join(file), &Device::Cpu).unwrap();
             let (a, b) = (read(straight.path()), read(resumed.path()));
@@ -1006,6 +1124,14 @@ mod tests {
         let (setup, mut seqs) = setup();
         seqs[0].ids.push(setup.config.gpt.vocab_size as u32);
         let dir = tempfile::tempdir().unwrap();
-        assert!(train_gpt(&setup, &seqs, &seqs, &options(2), dir.path(), false).is_err());
+        assert!(train_gpt(
+            &setup,
+            &seqs,
+            &seqs,
+            &options(2),
+            dir.path(),
+            GptStart::Fresh
+        )
+        .is_err());
     }
 }

@@ -12,6 +12,7 @@ pub mod corpus;
 pub mod distractors;
 pub mod fast_gpt;
 pub mod gpt;
+pub mod grow;
 pub mod vqvae;
 
 use std::io::IsTerminal;
