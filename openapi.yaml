@@ -1185,7 +1185,7 @@ components:
           description: |-
             Candidates drawn per returned sample (`options.best_of`, held to 32 / `n` and to the
             server's batch); the token counts include every candidate.
-          minimum: 0
+          minimum: 1
         generated_tokens:
           type: integer
           minimum: 0

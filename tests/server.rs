@@ -596,6 +596,34 @@ async fn best_of_keeps_one_of_the_candidates_that_plain_samples_of_the_same_seed
     assert_eq!(held["samples"].as_array().unwrap().len(), 8);
 }
 
+/// best_of above the server's batch is refused whatever n is (held to 32 / n first, n > 1
+/// would otherwise let it in); within it, n x best_of past the batch is held.
+#[tokio::test]
+async fn best_of_above_the_batch_is_refused_for_every_n() {
+    let server = Server::start(&["--max-batch-size", "8"]);
+    for n in [1, 4] {
+        let (status, body) = server
+            .post(
+                "/v1/robot/motion",
+                json!({"text": "go", "options": {"n": n, "best_of": 9, "max_tokens": 4}}),
+            )
+            .await;
+        assert_eq!(status, 422, "n {n}: {body}");
+        assert!(body["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("batch slots"));
+    }
+    let (status, held) = server
+        .post(
+            "/v1/robot/motion",
+            json!({"text": "go", "options": {"n": 4, "best_of": 8, "max_tokens": 4}}),
+        )
+        .await;
+    assert_eq!(status, 200, "{held}");
+    assert_eq!(held["stats"]["best_of"], 2);
+}
+
 #[tokio::test]
 async fn words_the_model_never_read_are_read_as_their_synonyms() {
     let dir = common::tiny_bundle_with_synonyms("rearward\tbackward\nmove back\tretreat\n");

@@ -336,7 +336,7 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
     };
     let need = |what: &str| anyhow::anyhow!("task {task} needs {what}");
     let text = || args.text.clone().ok_or_else(|| need("--text"));
-    let (samples, replaced_words) = match task {
+    let (samples, replaced_words, best_of) = match task {
         Task::Robot => {
             run::<_, wire::RobotSample>(&bundle, TaskRequest::robot(text()?, gait, params), &args)?
         }
@@ -360,17 +360,19 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         "task": task,
         "seed": seed,
         "replaced_words": replaced_words,
+        "best_of": best_of,
         "samples": samples,
     }))
 }
 
 /// Runs a request and converts its samples to the API's JSON form; also gives the words of
-/// the text that were read as synonyms, as `word: read_as` pairs.
+/// the text that were read as synonyms, as `word: read_as` pairs, and the candidates drawn
+/// per sample (best_of as held).
 fn run<T: TaskOutput, W: From<T> + serde::Serialize>(
     bundle: &ModelBundle,
     request: TaskRequest<T>,
     args: &GenerateArgs,
-) -> anyhow::Result<(serde_json::Value, serde_json::Value)> {
+) -> anyhow::Result<(serde_json::Value, serde_json::Value, usize)> {
     let report = run_generation(bundle, request, args.include_features)?;
     let replaced: Vec<wire::ReplacedWord> = report
         .stats
@@ -378,10 +380,12 @@ fn run<T: TaskOutput, W: From<T> + serde::Serialize>(
         .iter()
         .map(wire::ReplacedWord::from)
         .collect();
+    let best_of = report.stats.best_of;
     let samples: Vec<W> = report.samples.into_iter().map(W::from).collect();
     Ok((
         serde_json::to_value(samples)?,
         serde_json::to_value(replaced)?,
+        best_of,
     ))
 }
 

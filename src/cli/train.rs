@@ -480,23 +480,33 @@ fn read_config_and_tokenizer(dir: &Path) -> anyhow::Result<(BundleConfig, tokeni
     Ok((config, tokenizer))
 }
 
-fn grow(args: GrowArgs) -> anyhow::Result<()> {
-    let dir = &args.checkpoint;
-    let (mut config, tokenizer) = read_config_and_tokenizer(dir)?;
+/// The parts of the bundle or checkpoint in `dir`, as written there.
+fn read_parts(dir: &Path) -> anyhow::Result<BundleParts> {
+    let (config, tokenizer) = read_config_and_tokenizer(dir)?;
     let dev = candle_core::Device::Cpu;
     let read = |file: &str| bundle::read_finite_tensors(&dir.join(file), &dev);
-    let (gpt, grown) =
-        motionglot_lab::train::grow::deepen(&read(bundle::GPT_FILE)?, &config.gpt, args.n_layer)?;
-    let from_layers = config.gpt.n_layer;
-    config.gpt = grown;
-    let parts = BundleParts {
+    Ok(BundleParts {
         config,
         tokenizer,
-        gpt,
+        gpt: read(bundle::GPT_FILE)?,
         human_vqvae: read(bundle::HUMAN_VQVAE_FILE)?,
         robot_vqvae: read(bundle::ROBOT_VQVAE_FILE)?,
-    };
+    })
+}
+
+fn grow(args: GrowArgs) -> anyhow::Result<()> {
+    let mut parts = read_parts(&args.checkpoint)?;
+    let from_layers = parts.config.gpt.n_layer;
+    let (gpt, grown) =
+        motionglot_lab::train::grow::deepen(&parts.gpt, &parts.config.gpt, args.n_layer)?;
+    (parts.gpt, parts.config.gpt) = (gpt, grown);
     let written = parts.write(&args.out)?;
+    // A bundle's synonym table goes with it: the grown model should read prompts as it did.
+    let synonyms = args.checkpoint.join(bundle::SYNONYMS_FILE);
+    if synonyms.is_file() {
+        std::fs::copy(&synonyms, args.out.join(bundle::SYNONYMS_FILE))
+            .with_context(|| format!("copying {}", synonyms.display()))?;
+    }
     print_json(&serde_json::json!({
         "bundle": args.out,
         "from_layers": from_layers,
@@ -506,23 +516,13 @@ fn grow(args: GrowArgs) -> anyhow::Result<()> {
 }
 
 fn export(args: ExportArgs) -> anyhow::Result<()> {
-    let dir = &args.checkpoint;
-    let (mut config, tokenizer) = read_config_and_tokenizer(dir)?;
+    let mut parts = read_parts(&args.checkpoint)?;
     if let Some(name) = args.name {
-        config.name = name;
+        parts.config.name = name;
     }
     if let Some(description) = args.description {
-        config.description = description;
+        parts.config.description = description;
     }
-    let dev = candle_core::Device::Cpu;
-    let read = |file: &str| bundle::read_finite_tensors(&dir.join(file), &dev);
-    let parts = BundleParts {
-        config,
-        tokenizer,
-        gpt: read(bundle::GPT_FILE)?,
-        human_vqvae: read(bundle::HUMAN_VQVAE_FILE)?,
-        robot_vqvae: read(bundle::ROBOT_VQVAE_FILE)?,
-    };
     let written = parts.write(&args.out)?;
     let synonyms = match &args.data {
         Some(data) => Some(write_synonyms(&args.out, data)?),

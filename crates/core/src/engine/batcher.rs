@@ -304,10 +304,12 @@ impl Engine {
                 "best_of cannot be streamed: which candidate is kept is known only once all are done".into(),
             )));
         }
+        let best_of_asked = request.params.best_of;
         let mut checked: CheckedRequest = request.check(&self.bundle)?;
-        if checked.params.best_of > self.config.max_batch_size {
+        // Also as sent: `check` holds best_of to 32 / n, which would let n > 1 slip past.
+        if best_of_asked > self.config.max_batch_size {
             return Err(EngineError::TooManySamples {
-                needed: checked.params.best_of,
+                needed: best_of_asked,
                 max: self.config.max_batch_size,
             });
         }

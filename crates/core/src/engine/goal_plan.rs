@@ -324,12 +324,7 @@ mod tests {
     fn windowed_looks_find_the_pose_of_the_whole_decode() {
         use crate::engine::sampling::SamplingParams;
         use crate::engine::stepper::AnswerLength;
-        use crate::model::presets::{random_bundle, Preset};
-        let dir = tempfile::tempdir().unwrap();
-        let bundle = random_bundle(Preset::Tiny, 4)
-            .unwrap()
-            .write(dir.path())
-            .unwrap();
+        let (_dir, bundle) = crate::test_support::random_tiny_bundle(4);
         let base = bundle.template.layout.robot_motion.ids().next().unwrap();
         let codes: Vec<u32> = (0..60u32).map(|i| (i * 37 + 11) % 128).collect();
         let length = AnswerLength { min: 0, max: 100 };

@@ -6,6 +6,7 @@
 //! where a sample that turned the wrong way or left out a step loses.
 
 use super::generate::GenerateError;
+use super::sampling::argmax;
 use super::stepper::{Sequence, Stepper};
 use crate::model::bundle::ModelBundle;
 use crate::model::template::{Task, TaskInput, TemplateError};
@@ -54,15 +55,7 @@ impl Rerank {
         Ok(scores
             .chunks(best_of)
             .enumerate()
-            .map(|(group, chunk)| {
-                let mut top = 0;
-                for (i, &score) in chunk.iter().enumerate() {
-                    if score > chunk[top] {
-                        top = i;
-                    }
-                }
-                group * best_of + top
-            })
+            .map(|(group, chunk)| group * best_of + argmax(chunk))
             .collect())
     }
 
@@ -79,16 +72,22 @@ impl Rerank {
             .iter()
             .map(|s| {
                 let codes: Vec<u32> = s.answer().iter().filter_map(|&id| range.code(id)).collect();
+                // A caption prompt needs codes: a candidate without is ranked last.
+                if codes.is_empty() {
+                    return Ok(None);
+                }
                 let input = match self.caption {
                     Task::CaptionHuman => TaskInput::HumanCodes(codes),
                     _ => TaskInput::RobotCodes(codes),
                 };
-                // No codes, no caption prompt: such a candidate is ranked last.
-                template
-                    .prompt(&bundle.text, self.caption, &input, None)
-                    .ok()
+                Ok(Some(template.prompt(
+                    &bundle.text,
+                    self.caption,
+                    &input,
+                    None,
+                )?))
             })
-            .collect();
+            .collect::<Result<_, TemplateError>>()?;
         let pairs: Vec<(Vec<u32>, Vec<u32>)> = prompts
             .iter()
             .flatten()

@@ -227,9 +227,10 @@ impl<'a> Stepper<'a> {
     /// Teacher-forced log-likelihood of each `(prompt, answer)` pair under `task`'s constrained
     /// decoding: per answer token and the end token after it, its log-probability among the
     /// tokens legal in its phase, summed (answers as the model writes them when nothing is
-    /// forced: a text-to-robot answer opens with its gait token). A token the phase does not allow adds nothing (the
-    /// same answer is scored against every candidate, so it shifts all alike); a pair longer
-    /// than the model's context scores minus infinity.
+    /// forced: a text-to-robot answer opens with its gait token). A token its phase does not
+    /// allow is skipped, so only scores of the same answer compare (as when ranking prompts
+    /// against one text); a pair with an empty prompt or longer than the model's context
+    /// scores minus infinity.
     pub fn answer_log_likelihoods(
         &mut self,
         task: Task,
@@ -285,11 +286,17 @@ impl<'a> Stepper<'a> {
         let Some(hidden) = hidden else {
             return Ok(scores);
         };
+        // In slices of rows, so that a full-vocabulary phase (a GPT-2 text head of 50k ids)
+        // holds a bounded block of logits, not one per scored token of every candidate.
+        const ROWS_PER_CALL: usize = 256;
         for (key, group) in groups {
-            let (ids, logits) = self.group_logits(key, &hidden, &group.rows)?;
-            for (row, (pair, target)) in logits.iter().zip(group.targets) {
-                if let Ok(column) = ids.binary_search(&target) {
-                    scores[pair] += log_softmax_at(row, column);
+            let slices = group.rows.chunks(ROWS_PER_CALL);
+            for (rows, targets) in slices.zip(group.targets.chunks(ROWS_PER_CALL)) {
+                let (ids, logits) = self.group_logits(key, &hidden, rows)?;
+                for (row, &(pair, target)) in logits.iter().zip(targets) {
+                    if let Ok(column) = ids.binary_search(&target) {
+                        scores[pair] += log_softmax_at(row, column);
+                    }
                 }
             }
         }

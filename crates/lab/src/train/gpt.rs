@@ -559,18 +559,14 @@ fn train_gpt_until(
                 match start {
                     GptStart::From(dir) => format!(
                         " Started from the weights of {} (--init-from), steps counted from 0.",
-                        dir.file_name().unwrap_or_default().to_string_lossy()
+                        dir.display()
                     ),
                     GptStart::Fresh | GptStart::Resume => String::new(),
                 }
             ),
         };
         let params = match start {
-            GptStart::From(dir) => {
-                let path = dir.join(GPT_FILE);
-                let tensors = read_finite_tensors(&path, &Device::Cpu)?;
-                layout.flatten(&tensors, &path.display().to_string())?
-            }
+            GptStart::From(dir) => weights_to_start_from(dir, setup, &layout, out)?,
             GptStart::Fresh | GptStart::Resume => initial_params(&layout, &setup.config, opts)?,
         };
         (state, params, Some(AdamW::new(layout.len(), adam_params)))
@@ -589,6 +585,17 @@ fn train_gpt_until(
         GoalInit::FixedGrid => Some(fixed_goal_rows(&layout, &setup.config, opts.goal_rms)?),
         GoalInit::Random | GoalInit::Grid => None,
     };
+    if let (GptStart::From(dir), Some((start, rows))) = (start, &fixed_rows) {
+        // Overwriting other rows after every step would not continue the source's model.
+        if params[*start..*start + rows.len()] != rows[..] {
+            anyhow::bail!(
+                "{}: its goal rows are not the fixed grid of --goal-rms {} (give the goal \
+                 options it was trained with)",
+                dir.display(),
+                opts.goal_rms
+            );
+        }
+    }
     let mut engine = FastGpt::new(layout, params, default_threads())?;
     let pad = setup.config.vocabulary.end_of_text.id;
     let val_subset = validation_subset(val, opts.val_per_task, opts.seed);
@@ -670,6 +677,34 @@ fn train_gpt_until(
         val_loss_per_task: state.val_loss_per_task,
         elapsed_s: state.elapsed_s,
     })
+}
+
+/// The GPT weights of `dir` for a run of `setup` into `out`: the same model and vocabulary,
+/// and `out` not holding a run already (that one continues with `--resume`).
+fn weights_to_start_from(
+    dir: &Path,
+    setup: &GptSetup,
+    layout: &Layout,
+    out: &Path,
+) -> anyhow::Result<Vec<f32>> {
+    if out.join(STATE_FILE).is_file() {
+        anyhow::bail!(
+            "{} already holds a run: continue it with --resume",
+            out.display()
+        );
+    }
+    let saved = motionglot_core::model::bundle::read_config(
+        &dir.join(motionglot_core::model::bundle::CONFIG_FILE),
+    )?;
+    if saved.gpt != setup.config.gpt || saved.vocabulary != setup.config.vocabulary {
+        anyhow::bail!(
+            "{}: its model or vocabulary differs from this run's",
+            dir.display()
+        );
+    }
+    let path = dir.join(GPT_FILE);
+    let tensors = read_finite_tensors(&path, &Device::Cpu)?;
+    layout.flatten(&tensors, &path.display().to_string())
 }
 
 /// Writes the bundle, then the optimiser moments, then the state that points at both.
@@ -987,10 +1022,19 @@ mod tests {
         for (name, tensor) in &a {
             assert_eq!(values(tensor), values(&b[name]), "{name}");
         }
-        // Weights of another shape are refused.
+        // A folder holding a run already is continued with Resume, not overwritten.
+        let again = train_gpt(&setup, &seqs, &seqs, &still, tuned.path(), from);
+        assert!(format!("{:#}", again.unwrap_err()).contains("--resume"));
+        // So are weights of another model, and goal rows the run would overwrite.
         let mut other = setup.clone();
         other.config.gpt.n_layer += 1;
-        assert!(train_gpt(&other, &seqs, &seqs, &still, tuned.path(), from).is_err());
+        let fresh = tempfile::tempdir().unwrap();
+        assert!(train_gpt(&other, &seqs, &seqs, &still, fresh.path(), from).is_err());
+        let fixed = GptTrainOptions {
+            goal_init: GoalInit::FixedGrid,
+            ..still
+        };
+        assert!(train_gpt(&setup, &seqs, &seqs, &fixed, fresh.path(), from).is_err());
     }
 
     /// A resumed run repeats an uninterrupted one bit for bit: parameters, moments and

@@ -4,9 +4,9 @@
 //! Every layer of the source is followed by copies of itself whose two output projections
 //! (`attn.c_proj`, `mlp.c_proj`, weights and biases) are zero: such a block adds nothing to
 //! the residual stream, so the grown model's logits are the source's. The copies' other
-//! weights already read the features of their depth, and the zero projections get gradients
-//! from the first step (their gradient is the block's activations times the residual's), so
-//! training moves the copies away from identity at once.
+//! weights already read the features of their depth; at first only the zero projections get
+//! gradients (the block's activations times the residual's), and once they are not zero the
+//! rest of the copy learns too.
 
 use std::collections::HashMap;
 
@@ -160,6 +160,39 @@ mod tests {
             source["h.0.mlp.c_proj.weight"].clone(),
         );
         assert!((loss(&grown_cfg, &altered) - before).abs() > 1e-4);
+    }
+
+    /// The served model (candle, with its KV cache) agrees: the same logits at every position.
+    #[test]
+    fn the_served_model_reads_a_deepened_model_as_its_source() {
+        use motionglot_core::model::gpt2::{Gpt2, Outputs, SequenceStep};
+        let logits = |cfg: &Config, tensors: &HashMap<String, Tensor>| {
+            let vb = candle_nn::VarBuilder::from_tensors(
+                tensors.clone(),
+                candle_core::DType::F32,
+                &candle_core::Device::Cpu,
+            );
+            let model = Gpt2::load(vb, cfg).unwrap();
+            let mut cache = model.new_cache();
+            let tokens = [3u32, 17, 8, 29, 0, 12];
+            let mut steps = [SequenceStep {
+                cache: &mut cache,
+                tokens: &tokens,
+            }];
+            let hidden = model.forward(&mut steps, Outputs::AllPositions).unwrap();
+            let values = model.logits(&hidden).unwrap().flatten_all().unwrap();
+            values.to_vec1::<f32>().unwrap()
+        };
+        let cfg = Config::with_shape(31, 16, 16, 2, 2);
+        let source = random_model(&cfg);
+        let (grown, grown_cfg) = deepen(&source, &cfg, 4).unwrap();
+        let (before, after) = (logits(&cfg, &source), logits(&grown_cfg, &grown));
+        let worst = before
+            .iter()
+            .zip(&after)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(worst < 1e-5, "{worst}");
     }
 
     #[test]

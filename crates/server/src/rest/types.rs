@@ -388,6 +388,7 @@ pub struct RequestStats {
     pub replaced_words: Vec<ReplacedWord>,
     /// Candidates drawn per returned sample (`options.best_of`, held to 32 / `n` and to the
     /// server's batch); the token counts include every candidate.
+    #[schema(minimum = 1)]
     pub best_of: usize,
     pub generated_tokens: usize,
     pub queue_ms: f64,
