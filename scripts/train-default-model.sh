@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Trains the shipped default model models/motionglot-tiny from scratch on this machine:
-# synthetic datasets -> robot and human VQ-VAEs (in parallel) -> GPT-2 -> bundle -> the human
-# VQ-VAE's decoder fine-tuned.
+# synthetic datasets -> robot and human VQ-VAEs (in parallel) -> GPT-2 (4 layers, grown to 8
+# for its last leg) -> bundle -> the human VQ-VAE's decoder fine-tuned.
 #
 #   scripts/train-default-model.sh [WORK_DIR]      (default WORK_DIR: target/train-default)
 #
@@ -21,6 +21,7 @@ GPT_LEG2_STEPS=${GPT_LEG2_STEPS:-22000}
 GPT_LEG3_STEPS=${GPT_LEG3_STEPS:-36000}
 GPT_LEG4_STEPS=${GPT_LEG4_STEPS:-56000}
 GPT_LEG5_STEPS=${GPT_LEG5_STEPS:-72000}
+GPT_LEG7_STEPS=${GPT_LEG7_STEPS:-12000}
 RESUME=${RESUME:-1}
 
 resume_flag=()
@@ -87,7 +88,22 @@ full_set_leg "$GPT_LEG3_STEPS" gpt-leg3
 full_set_leg "$GPT_LEG4_STEPS" gpt-leg4
 # Leg 5: a quarter of the text-to-motion prompts also given with distractor nouns inserted.
 full_set_leg "$GPT_LEG5_STEPS" gpt-leg5 --distractor-share 0.25
-"$BIN" train export --checkpoint "$WORK/ckpt/gpt" --out "$OUT" --data "$WORK/data-full"
+# Leg 7: the 4-layer GPT grown to 8 layers (each layer followed by a copy of itself with zero
+# output projections, so it starts as the same model), trained on with a schedule of its own.
+if [[ "$RESUME" != 1 ]]; then rm -rf "$WORK/ckpt/gpt-grown" "$WORK/ckpt/gpt8"; fi
+if [[ ! -f "$WORK/ckpt/gpt-grown/gpt2.safetensors" ]]; then
+  "$BIN" train grow --checkpoint "$WORK/ckpt/gpt" --out "$WORK/ckpt/gpt-grown" --n-layer 8 \
+    > "$WORK/logs/grow.json"
+fi
+leg7_start=(--init-from "$WORK/ckpt/gpt-grown")
+if [[ -f "$WORK/ckpt/gpt8/train_state.json" ]]; then leg7_start=(--resume); fi
+"$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
+  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt8" --steps "$GPT_LEG7_STEPS" \
+  --batch 16 --lr 3e-4 --warmup 300 --text-vocab 1024 --goal-init fixed-grid --val-every 1000 \
+  --val-per-task 32 --checkpoint-every 250 --seed 7 --task-weight robot=3 \
+  --task-weight caption-robot=1.5 --task-weight caption-human=0.5 --distractor-share 0.25 \
+  "${leg7_start[@]}" > "$WORK/logs/gpt-leg7.json" 2> "$WORK/logs/gpt-leg7.log"
+"$BIN" train export --checkpoint "$WORK/ckpt/gpt8" --out "$OUT" --data "$WORK/data-full"
 
 # The human VQ-VAE's decoder alone, fine-tuned against the heading its decoded motions drift to;
 # the encoder and codebook stay, so every motion keeps its codes and the GPT stays valid.

@@ -121,3 +121,23 @@ motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-tes
 motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+
+# Leg 7 (2026-12-21, v2.6): v2.5's GPT (leg 5's final checkpoint, 4 layers) grown to 8 layers,
+# each layer followed by a copy of itself with zero output projections, so that the grown model
+# starts out computing exactly what v2.5 did (validation loss 0.7521 on this run's validation
+# subset, the same as v2.5's); then 12,000 steps on leg 5's data, draw weights and distractor
+# share, with a schedule of its own (peak learning rate 3e-4 after 300 steps of warm-up, cosine
+# to 3e-5; the log's first lines, "step N/15000", are a start planned for 15,000 steps at 4e-4,
+# stopped after step 300 and resumed from its step-250 checkpoint with these settings).
+motionglot train grow --checkpoint leg5/gpt --out leg7/grown --n-layer 8
+motionglot train gpt --data data-full --human-vqvae leg3/vq-human --robot-vqvae leg2/vq-robot \
+  --out leg7/gpt --init-from leg7/grown --steps 12000 --batch 16 --lr 3e-4 --warmup 300 \
+  --text-vocab 1024 --goal-init fixed-grid --val-every 1000 --val-per-task 32 \
+  --checkpoint-every 250 --seed 7 \
+  --task-weight robot=3 --task-weight caption-robot=1.5 --task-weight caption-human=0.5 \
+  --distractor-share 0.25 > logs/gpt.json 2> logs/gpt-steps-leg7-0-12000.log
+motionglot train export --checkpoint leg7/gpt --out models/motionglot-tiny --data data-full
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
