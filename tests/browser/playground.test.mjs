@@ -720,7 +720,9 @@ async function playgroundChecks(page, baseUrl, shots, authHeaders) {
     await page.click('[data-testid="caption-robot-run"]');
     const state = await waitDone(page, 'caption-robot');
     if (!check('robot caption request finishes', state === 'done', `state ${state}: ${await errorText(page, 'caption-robot')}`)) return;
-    const velocities = (await api(baseUrl, '/v1/robot/motion', { text: ROBOT_TEXT, options: { seed: SEED, n: 2 } })).json.samples[0].velocities;
+    // The robot tab shows the best-of step's answer, whose kept candidate depends on the model.
+    const shownRequest = { text: ROBOT_TEXT, options: { seed: SEED, n: 1, best_of: 3 } };
+    const velocities = (await api(baseUrl, '/v1/robot/motion', shownRequest)).json.samples[0].velocities;
     const expected = await api(baseUrl, '/v1/robot/caption', { velocities, options: { seed: SEED } });
     const shown = (await page.locator('[data-testid="caption-robot-captions"] .caption-text').allTextContents()).map((s) => s.trim());
     const want = expected.json.samples.map((s) => s.text.trim() || '(empty)');
