@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """Derives the lexicon tables of the synthetic dataset from WordNet 3.0 and VADER.
 
-    python3 scripts/lexicon/derive.py WORDNET_DIR VADER_LEXICON OUT_DIR
+    python3 scripts/lexicon/derive.py WORDNET_DIR VADER_LEXICON GRAMMAR_WORDS OUT_DIR
 
 WORDNET_DIR holds WordNet's index.* and data.* files (Debian/Ubuntu: `apt-get install
 wordnet-base`, /usr/share/wordnet). VADER_LEXICON is vader_lexicon.txt of the vaderSentiment
-package (`pip install vaderSentiment`). OUT_DIR receives words.tsv, sentiment.tsv and
+package (`pip install vaderSentiment`). GRAMMAR_WORDS lists the words the dataset's grammar
+writes, one per line (`scripts/lexicon/grammar_words.py`). OUT_DIR receives words.tsv, sentiment.tsv and
 thesaurus.tsv (see crates/lab/data/lexicon/README.md). The output depends only on the inputs: rerunning it on
 the same releases gives the same bytes.
 
@@ -20,7 +21,7 @@ import re
 import sys
 from pathlib import Path
 
-POS_FILES = {"v": "verb", "r": "adv", "a": "adj"}
+POS_FILES = {"v": "verb", "r": "adv", "a": "adj", "n": "noun"}
 
 # group -> (seed synsets, words dropped from them, words added by hand)
 WORD_GROUPS = {
@@ -266,18 +267,60 @@ THESAURUS_NEGATIVE_VALENCE = -1.0
 THESAURUS_MOOD_CANDIDATES = 6
 
 
-def thesaurus(wordnet, vader, words, moods):
-    """For every WordNet lemma with a word of the tables among its synonyms, those words,
+# Grammar words that stand for no meaning a synonym could carry: WordNet's senses of them
+# ("then" = that time, "one" = ace, "have" = own) would turn users' words into them.
+FUNCTION_WORDS = {
+    "about-face", "and", "are", "been", "being", "can", "could", "did", "does", "for", "from",
+    "had", "has", "have", "her", "him", "his", "how", "into", "its", "just", "may", "might",
+    "more", "most", "must", "not", "onto", "our", "over", "shall", "she", "should", "some",
+    "than", "that", "the", "their", "them", "then", "these", "they", "this", "those", "very",
+    "was", "were", "what", "when", "where", "which", "who", "why", "will", "with", "would",
+    "you", "your", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine",
+    "ten", "eleven", "twelve", "twenty", "thirty", "forty", "fifty", "sixty", "ninety",
+    "hundred", "half", "quarter", "third",
+    # The grammar's sides: WordNet's other senses of them ("remaining", "correct") would turn
+    # a user's words into a direction.
+    "left", "right",
+}
+# Verbs whose inflections are kept out: their forms are grammar words of their own.
+AUXILIARY_VERBS = {"be", "have", "do"}
+# Parts of speech in which a grammar word outside the tables stands for another word: those of
+# a command's actions, their manner and their order ("subsequently" -> "after"). The grammar's
+# nouns and adjectives name things and amounts, and a synonym there turns a user's word into
+# one of them ("in total" into "in full", "halting" into "game").
+GRAMMAR_PARTS = {"v", "r"}
+
+
+def thesaurus(wordnet, vader, words, moods, grammar):
+    """For every WordNet lemma with a word of the grammar among its synonyms, those words,
     most likely first: its own synsets; for adjectives, the synsets they are similar to; for
     adverbs, the adjective they derive from, then adjectives similar to it and their adverbs;
     then, for adjectives and adverbs of strongly negative VADER valence, the tables' negative
     mood words of that part of speech. A synonym counts only in a sense that is frequent for
-    both words (among the first THESAURUS_SENSES of each) and in the part of speech the table
-    uses the word in: "fairly" is "jolly" only in a sense no one means by "jolly"."""
+    both words (among the first THESAURUS_SENSES of each) and, for the mood words, in the part
+    of speech the table uses them in: "fairly" is "jolly" only in a sense no one means by
+    "jolly". Verbs and nouns also get rows for their inflected forms ("halting" -> "stopping",
+    "stoping"): every spelling a candidate may have, for the bundle's synonyms to keep the one
+    its training texts use."""
+    forms = Inflections(wordnet)
+    allowed = {}
+    for word in grammar:
+        if len(word) >= 3 and word not in FUNCTION_WORDS:
+            bases = forms.lemmas(word)
+            # "advancing" makes "advance" a candidate, whose forms the inflected rows offer;
+            # "waiting" itself is a verb form of the grammar, not the adjective ("ready").
+            for base in bases:
+                allowed[base] = set(GRAMMAR_PARTS)
+            allowed.setdefault(word, set() if bases else set(GRAMMAR_PARTS))
+    # The tables' words count in their table's part of speech only: "backward" is no synonym
+    # of "retarded".
     parts = {"verb": {"v"}, "adv": {"r"}, "dir": {"r"}}
-    allowed = {word: parts[group.split(".")[0]] for group, word, _ in words}
+    for group, word, _ in words:
+        allowed[word] = set()
+    for group, word, _ in words:
+        allowed[word] |= parts[group.split(".")[0]]
     for word, part, _, _ in moods:
-        allowed.setdefault(word, set()).add("r" if part == "adv" else "a")
+        allowed[word] = {"r" if part == "adv" else "a"}
     adverbs_of = adverbs_by_adjective(wordnet)
     dropped = {phrase(w) for _, cut, _ in WORD_GROUPS.values() for w in cut}
     dropped |= {w for _, _, cut in SENTIMENT_CLASSES.values() for w in cut}
@@ -286,13 +329,13 @@ def thesaurus(wordnet, vader, words, moods):
         return [(w, pos, offset) for w in wordnet.synset(pos, offset)[0]]
 
     rows = {}
-    for pos in ("v", "r", "a"):
+    for pos in ("v", "r", "a", "n"):
         for lemma, offsets in wordnet.index[pos].items():
             word = phrase(lemma)
-            found = rows.setdefault(word, [])
+            found = rows.setdefault(word, {}).setdefault(pos, [])
             # A word the tables dropped by hand has another sense that dominates ("speed": "at
             # full speed").
-            if word in dropped:
+            if word in dropped or word in FUNCTION_WORDS:
                 continue
             for offset in offsets[:THESAURUS_SENSES]:
                 found.extend(senses(pos, offset))
@@ -322,19 +365,121 @@ def thesaurus(wordnet, vader, words, moods):
         frequent = wordnet.index[pos].get(candidate.replace(" ", "_"), [])[:THESAURUS_SENSES]
         return pos in allowed[candidate] and offset in frequent
 
-    lines = ["word\tcandidates"]
+    table_words = {w for _, w, _ in words} | {w for w, _, _, _ in moods}
+
+    def candidates(word, found):
+        chosen = []
+        for w, pos, offset in found:
+            candidate = phrase(w).lower()
+            if candidate in allowed and candidate != word and candidate not in chosen \
+                    and fits(candidate, pos, offset):
+                chosen.append(candidate)
+        # The tables' words first: a mood word stays a mood ("placid" is "tranquil" before
+        # it is "still").
+        return sorted(chosen, key=lambda c: c not in table_words)
+
+    table = {}
     for word in sorted(rows):
+        table.setdefault(word, []).extend(
+            candidates(word, [f for pos in ("v", "r", "a", "n") for f in rows[word].get(pos, [])]))
+    for word in sorted(rows):
+        if word.split(" ")[0] in AUXILIARY_VERBS:
+            continue
+        for pos in ("v", "n"):
+            bases = candidates(word, rows[word].get(pos, []))
+            for form in forms.FORMS[pos]:
+                spelled = [s for base in bases for s in forms.spellings(base, pos, form)]
+                for key in forms.spellings(word, pos, form):
+                    table.setdefault(key, []).extend(s for s in spelled if s != key)
+
+    lines = ["word\tcandidates"]
+    for word in sorted(table):
         if not re.fullmatch(r"[a-z]+([ '-][a-z]+)*", word):
             continue
-        candidates = []
-        for w, pos, offset in rows[word]:
-            candidate = phrase(w).lower()
-            if candidate in allowed and candidate != word and candidate not in candidates \
-                    and fits(candidate, pos, offset):
-                candidates.append(candidate)
-        if candidates:
-            lines.append(f"{word}\t{','.join(candidates)}")
+        unique = list(dict.fromkeys(table[word]))
+        if unique:
+            lines.append(f"{word}\t{','.join(unique)}")
     return lines
+
+
+class Inflections:
+    """English inflections of WordNet's verbs and nouns: WordNet's exception lists (irregular
+    forms and doubled consonants: "ran", "stopping") and the regular suffix rules."""
+
+    FORMS = {"v": ("s", "ing", "ed"), "n": ("s",)}
+    # WordNet's detachment rules (morphy): inflected ending -> base ending.
+    DETACH = {
+        "v": [("s", ""), ("ies", "y"), ("es", "e"), ("es", ""), ("ed", "e"), ("ed", ""),
+              ("ing", "e"), ("ing", "")],
+        "n": [("s", ""), ("ses", "s"), ("xes", "x"), ("zes", "z"), ("ches", "ch"),
+              ("shes", "sh"), ("men", "man"), ("ies", "y")],
+    }
+
+    def __init__(self, wordnet):
+        self.wordnet = wordnet
+        self.irregular = {}  # (base, pos, form) -> spellings
+        self.base_of = {}  # (inflected, pos) -> bases
+        for pos, name in (("v", "verb"), ("n", "noun")):
+            for line in (wordnet.root / f"{name}.exc").read_text().splitlines():
+                inflected, *bases = line.split()
+                for base in bases:
+                    form = self.form_of(inflected, pos)
+                    self.irregular.setdefault((phrase(base), pos, form), []).append(
+                        phrase(inflected))
+                    self.base_of.setdefault((phrase(inflected), pos), set()).add(phrase(base))
+
+    @staticmethod
+    def form_of(inflected, pos):
+        if pos == "n":
+            return "s"
+        head = inflected.split("_")[0]
+        return "ing" if head.endswith("ing") else "s" if head.endswith("s") else "ed"
+
+    def lemmas(self, word):
+        """The verb and noun lemmas an inflected word may be a form of."""
+        found = set()
+        for pos in ("v", "n"):
+            found |= self.base_of.get((word, pos), set())
+            for ending, base in self.DETACH[pos]:
+                if word.endswith(ending):
+                    stem = word[: len(word) - len(ending)] + base
+                    if stem and stem in self.wordnet.index[pos]:
+                        found.add(stem)
+        found.discard(word)
+        return found
+
+    def spellings(self, word, pos, form):
+        """Every spelling of `word`'s `form`: a verb phrase inflects its first word ("standing
+        still"), a noun phrase its last ("u-turns")."""
+        parts = word.split(" ")
+        at = 0 if pos == "v" else len(parts) - 1
+        head = parts[at]
+        heads = self.irregular.get((head, pos, form), []) + regular(head, form)
+        spelled = self.irregular.get((word, pos, form), []) + [
+            " ".join(parts[:at] + [s] + parts[at + 1:]) for s in heads]
+        return list(dict.fromkeys(spelled))
+
+
+def regular(word, form):
+    """The regular spellings of a form, with the doubled final consonant as an alternative
+    where the word ends consonant-vowel-consonant ("travelling" and "traveling")."""
+    if form == "s":
+        if re.search(r"(s|x|z|ch|sh)$", word):
+            return [word + "es"]
+        if re.search(r"[^aeiou]y$", word):
+            return [word[:-1] + "ies"]
+        return [word + "s"]
+    suffix = "ing" if form == "ing" else "ed"
+    if form == "ing" and word.endswith("ie"):
+        return [word[:-2] + "ying"]
+    if word.endswith("e") and not (form == "ing" and re.search(r"(ee|ye|oe)$", word)):
+        return [word[:-1] + suffix]
+    if form == "ed" and re.search(r"[^aeiou]y$", word):
+        return [word[:-1] + "ied"]
+    spelled = [word + suffix]
+    if re.search(r"(^|[^aeiou])[aeiou][^aeiouwxy]$", word):
+        spelled.append(word + word[-1] + suffix)
+    return spelled
 
 
 def targets(pointers, symbol, pos):
@@ -365,11 +510,12 @@ def load_vader(path):
 
 
 def main():
-    if len(sys.argv) != 4:
+    if len(sys.argv) != 5:
         raise SystemExit(__doc__)
     wordnet = WordNet(sys.argv[1])
     vader = load_vader(sys.argv[2])
-    out = Path(sys.argv[3])
+    grammar = Path(sys.argv[3]).read_text().split()
+    out = Path(sys.argv[4])
     out.mkdir(parents=True, exist_ok=True)
     words = word_groups(wordnet)
     heads = {next(w for g, w, _ in words if g == group) for group in WORD_GROUPS}
@@ -386,7 +532,7 @@ def main():
         split = "test" if held_out(word, {"happily", "calmly", "sadly"}) else "train"
         lines.append(f"mood.{mood}.{word}\t{word}\t{part}\t{mood}\t{score}\t{split}")
     (out / "sentiment.tsv").write_text("\n".join(lines) + "\n")
-    synonyms = thesaurus(wordnet, vader, words, moods)
+    synonyms = thesaurus(wordnet, vader, words, moods, grammar)
     (out / "thesaurus.tsv").write_text("\n".join(synonyms) + "\n")
     print(f"{len(words)} words, {len(moods)} sentiment words, {len(synonyms) - 1} thesaurus "
           "entries", file=sys.stderr)

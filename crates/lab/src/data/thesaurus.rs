@@ -126,6 +126,29 @@ mod tests {
     }
 
     #[test]
+    fn inflected_words_read_as_the_form_the_texts_use() {
+        let synonyms = synonyms_for(&texts(&[
+            "the robot is stopping, then it stops",
+            "pivoting to the left",
+        ]));
+        // "halting": the adjective ("lame") first, then "stopping" and the spelling nobody
+        // writes ("stoping"); the texts' spelling is the one kept.
+        assert_eq!(synonyms.get("halting"), Some("stopping"));
+        assert_eq!(synonyms.get("halts"), Some("stops"));
+        assert_eq!(synonyms.get("swiveling"), Some("pivoting"));
+        assert_eq!(synonyms.get("swivelling"), Some("pivoting"));
+        assert_eq!(synonyms.get("stopping"), None);
+    }
+
+    #[test]
+    fn words_of_the_grammar_outside_the_tables_are_candidates_too() {
+        let synonyms = synonyms_for(&texts(&["turn left, after that walk forward"]));
+        assert_eq!(synonyms.get("subsequently"), Some("after"));
+        // The grammar's sides are never a synonym: "remaining" is not "left".
+        assert_eq!(synonyms.get("remaining"), None);
+    }
+
+    #[test]
     fn compounds_are_read_in_the_corpus_spelling() {
         let synonyms = synonyms_for(&texts(&[
             "sidestep to the side, then step back",
