@@ -596,6 +596,52 @@ async fn best_of_keeps_one_of_the_candidates_that_plain_samples_of_the_same_seed
     assert_eq!(held["samples"].as_array().unwrap().len(), 8);
 }
 
+/// Best-of requests that finish in the same step are ranked in shared forward calls: each keeps
+/// what it keeps alone.
+#[tokio::test]
+async fn best_of_requests_ranked_together_keep_what_they_keep_alone() {
+    let server = Server::start(&[]);
+    let requests = [
+        (
+            "/v1/robot/motion",
+            json!({"text": "turn left", "options": {"seed": 5, "n": 2, "best_of": 3, "max_tokens": 8}}),
+        ),
+        (
+            "/v1/human/motion",
+            json!({"text": "a person jumps", "options": {"seed": 6, "best_of": 4, "max_tokens": 8}}),
+        ),
+        (
+            "/v1/robot/motion",
+            json!({"text": "walk back", "options": {"seed": 7, "best_of": 2, "max_tokens": 8}}),
+        ),
+    ];
+    let tokens = |v: &Value| -> Vec<Value> {
+        v["samples"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["tokens"].clone())
+            .collect()
+    };
+    let mut alone = Vec::new();
+    for (path, body) in &requests {
+        let (status, answer) = server.post(path, body.clone()).await;
+        assert_eq!(status, 200, "{answer}");
+        alone.push(tokens(&answer));
+    }
+    for _ in 0..3 {
+        let (a, b, c) = tokio::join!(
+            server.post(requests[0].0, requests[0].1.clone()),
+            server.post(requests[1].0, requests[1].1.clone()),
+            server.post(requests[2].0, requests[2].1.clone()),
+        );
+        for (i, (status, answer)) in [a, b, c].into_iter().enumerate() {
+            assert_eq!(status, 200, "{answer}");
+            assert_eq!(tokens(&answer), alone[i], "request {i}");
+        }
+    }
+}
+
 /// best_of above the server's batch is refused whatever n is (held to 32 / n first, n > 1
 /// would otherwise let it in); within it, n x best_of past the batch is held.
 #[tokio::test]

@@ -51,28 +51,26 @@ impl Rerank {
         candidates: &[Sequence],
         best_of: usize,
     ) -> Result<Vec<usize>, GenerateError> {
-        let scores = self.scores(bundle, stepper, candidates)?;
-        Ok(scores
-            .chunks(best_of)
-            .enumerate()
-            .map(|(group, chunk)| group * best_of + argmax(chunk))
-            .collect())
+        let ranking = Ranking {
+            rerank: self,
+            candidates,
+            best_of,
+        };
+        choose_together(bundle, stepper, &[ranking]).remove(0)
     }
 
-    /// log P(text | candidate's codes) of every candidate, in one forward call.
-    fn scores(
+    /// The caption prompt of every candidate's motion; None for a candidate without codes.
+    fn caption_prompts(
         &self,
         bundle: &ModelBundle,
-        stepper: &mut Stepper<'_>,
         candidates: &[Sequence],
-    ) -> Result<Vec<f32>, GenerateError> {
+    ) -> Result<Vec<Option<Vec<u32>>>, TemplateError> {
         let template = &bundle.template;
         let range = template.content_range(self.task);
-        let prompts: Vec<Option<Vec<u32>>> = candidates
+        candidates
             .iter()
             .map(|s| {
                 let codes: Vec<u32> = s.answer().iter().filter_map(|&id| range.code(id)).collect();
-                // A caption prompt needs codes: a candidate without is ranked last.
                 if codes.is_empty() {
                     return Ok(None);
                 }
@@ -80,30 +78,116 @@ impl Rerank {
                     Task::CaptionHuman => TaskInput::HumanCodes(codes),
                     _ => TaskInput::RobotCodes(codes),
                 };
-                Ok(Some(template.prompt(
-                    &bundle.text,
-                    self.caption,
-                    &input,
-                    None,
-                )?))
+                template
+                    .prompt(&bundle.text, self.caption, &input, None)
+                    .map(Some)
             })
-            .collect::<Result<_, TemplateError>>()?;
-        let pairs: Vec<(Vec<u32>, Vec<u32>)> = prompts
-            .iter()
-            .flatten()
-            .map(|p| (p.clone(), self.text.clone()))
-            .collect();
-        let mut scored = stepper
-            .answer_log_likelihoods(self.caption, &pairs)?
-            .into_iter();
-        Ok(prompts
-            .iter()
-            .map(|p| match p {
-                Some(_) => scored.next().unwrap_or(f32::NEG_INFINITY),
-                None => f32::NEG_INFINITY,
-            })
-            .collect())
+            .collect()
     }
+}
+
+/// One request's candidates, to be ranked with others.
+pub struct Ranking<'a> {
+    pub rerank: &'a Rerank,
+    pub candidates: &'a [Sequence],
+    pub best_of: usize,
+}
+
+/// A ranking's caption prompts, once written.
+struct Written<'a> {
+    ranking: &'a Ranking<'a>,
+    prompts: Vec<Option<Vec<u32>>>,
+}
+
+/// [`Rerank::choose`] for several requests at once: the captions of all of them that read the
+/// same embodiment are scored in one forward call, as requests that finish in the same step
+/// share it. A request whose caption prompts cannot be written fails alone; if a shared call
+/// fails, each of its requests is scored on its own, so that only the one at fault fails.
+pub fn choose_together(
+    bundle: &ModelBundle,
+    stepper: &mut Stepper<'_>,
+    rankings: &[Ranking<'_>],
+) -> Vec<Result<Vec<usize>, GenerateError>> {
+    let mut chosen = Vec::with_capacity(rankings.len());
+    let mut written = Vec::with_capacity(rankings.len());
+    for ranking in rankings {
+        match ranking.rerank.caption_prompts(bundle, ranking.candidates) {
+            Ok(prompts) => {
+                written.push(Some(Written { ranking, prompts }));
+                chosen.push(Ok(Vec::new()));
+            }
+            Err(e) => {
+                written.push(None);
+                chosen.push(Err(e.into()));
+            }
+        }
+    }
+    // `Rerank::new` reads every candidate back with one of these two.
+    for caption in [Task::CaptionRobot, Task::CaptionHuman] {
+        let members: Vec<(usize, &Written<'_>)> = written
+            .iter()
+            .enumerate()
+            .filter_map(|(i, w)| Some((i, w.as_ref()?)))
+            .filter(|(_, w)| w.ranking.rerank.caption == caption)
+            .collect();
+        if members.is_empty() {
+            continue;
+        }
+        let shared: Vec<&Written<'_>> = members.iter().map(|(_, w)| *w).collect();
+        match scores(stepper, caption, &shared) {
+            Ok(all) => {
+                let mut all = all.into_iter();
+                for (i, w) in &members {
+                    let own: Vec<f32> = all.by_ref().take(w.prompts.len()).collect();
+                    chosen[*i] = Ok(best_of_each_group(&own, w.ranking.best_of));
+                }
+            }
+            Err(e) if members.len() == 1 => chosen[members[0].0] = Err(e),
+            Err(_) => {
+                for (i, w) in &members {
+                    chosen[*i] = scores(stepper, caption, &[*w])
+                        .map(|own| best_of_each_group(&own, w.ranking.best_of));
+                }
+            }
+        }
+    }
+    chosen
+}
+
+/// log P(text | candidate's codes) of every candidate of `written`, in order, in one forward
+/// call; a candidate without codes scores minus infinity.
+fn scores(
+    stepper: &mut Stepper<'_>,
+    caption: Task,
+    written: &[&Written<'_>],
+) -> Result<Vec<f32>, GenerateError> {
+    let pairs: Vec<(Vec<u32>, Vec<u32>)> = written
+        .iter()
+        .flat_map(|w| {
+            w.prompts
+                .iter()
+                .flatten()
+                .map(|p| (p.clone(), w.ranking.rerank.text.clone()))
+        })
+        .collect();
+    let mut scored = stepper.answer_log_likelihoods(caption, &pairs)?.into_iter();
+    Ok(written
+        .iter()
+        .flat_map(|w| &w.prompts)
+        .map(|p| match p {
+            Some(_) => scored.next().unwrap_or(f32::NEG_INFINITY),
+            None => f32::NEG_INFINITY,
+        })
+        .collect())
+}
+
+/// The index of the highest score of every `best_of` consecutive ones; ascending.
+fn best_of_each_group(scores: &[f32], best_of: usize) -> Vec<usize> {
+    scores
+        .chunks(best_of)
+        .enumerate()
+        .map(|(group, chunk)| group * best_of + argmax(chunk))
+        .collect()
 }
 
 /// The items at the `kept` indices (ascending), in order.
@@ -166,5 +250,64 @@ mod tests {
             );
         }
         assert_eq!(ranked.stats.generated_tokens, plain.stats.generated_tokens);
+    }
+
+    /// A request's finished candidates and its ranking.
+    fn candidates<T>(bundle: &ModelBundle, request: TaskRequest<T>) -> (Rerank, Vec<Sequence>) {
+        let checked = request.check(bundle).unwrap();
+        let (mut sequences, _) = checked.sequences(bundle).unwrap();
+        let mut stepper = Stepper::new(&bundle.gpt, &bundle.template);
+        while sequences.iter().any(|s| !s.is_finished()) {
+            let mut batch: Vec<&mut Sequence> = sequences.iter_mut().collect();
+            stepper.step(&mut batch).unwrap();
+        }
+        (checked.rerank.unwrap(), sequences)
+    }
+
+    #[test]
+    fn requests_ranked_together_keep_what_each_keeps_alone() {
+        let (_dir, bundle) = crate::test_support::random_tiny_bundle(6);
+        let params = |seed, samples, best_of| GenerationParams {
+            samples,
+            best_of,
+            max_new_tokens: Some(12),
+            ..GenerationParams::seeded(seed)
+        };
+        let requests = [
+            candidates(
+                &bundle,
+                TaskRequest::robot("turn left", None, params(1, 2, 3)),
+            ),
+            candidates(
+                &bundle,
+                TaskRequest::human("a person jumps", params(2, 1, 4)),
+            ),
+            candidates(
+                &bundle,
+                TaskRequest::robot("walk back", None, params(3, 1, 5)),
+            ),
+        ];
+        let rankings: Vec<Ranking<'_>> = requests
+            .iter()
+            .zip([3, 4, 5])
+            .map(|((rerank, candidates), best_of)| Ranking {
+                rerank,
+                candidates,
+                best_of,
+            })
+            .collect();
+        let mut stepper = Stepper::new(&bundle.gpt, &bundle.template);
+        let together: Vec<Vec<usize>> = choose_together(&bundle, &mut stepper, &rankings)
+            .into_iter()
+            .map(Result::unwrap)
+            .collect();
+        for (i, ranking) in rankings.iter().enumerate() {
+            let alone = ranking
+                .rerank
+                .choose(&bundle, &mut stepper, ranking.candidates, ranking.best_of)
+                .unwrap();
+            assert_eq!(together[i], alone, "request {i}");
+            assert_eq!(alone.len(), ranking.candidates.len() / ranking.best_of);
+        }
     }
 }

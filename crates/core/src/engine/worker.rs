@@ -26,7 +26,7 @@ use super::generate::GenerateError;
 use super::goal_plan;
 use super::output::{decode_finished, FinishOptions};
 use super::request::CheckedRequest;
-use super::rerank::keep;
+use super::rerank::{choose_together, keep, Ranking, Rerank};
 use super::stepper::{Checkpoint, Sequence, Stepper};
 use super::stream::{decode_due, DueDecode, SampleStream};
 use crate::model::bundle::ModelBundle;
@@ -625,39 +625,73 @@ impl Worker {
             }
         }
         if !finished.is_empty() {
-            let ranked = finished
-                .into_iter()
-                .filter_map(|r| self.keep_best(stepper, r))
-                .collect();
+            let ranked = self.keep_best(stepper, finished);
             self.deliver(ranked);
         }
     }
 
-    /// Narrows a best-of request to its best candidates (see [`super::rerank`]); None when the
-    /// ranking failed, the request told so.
-    fn keep_best(&self, stepper: &mut Stepper<'_>, mut r: Running) -> Option<Running> {
-        let Some(rerank) = r.queued.checked.rerank.clone() else {
-            return Some(r);
-        };
-        match guarded("ranking the candidates", || {
-            rerank.choose(
-                &self.bundle,
-                stepper,
-                &r.sequences,
-                r.queued.checked.params.best_of,
-            )
-        }) {
-            Ok(kept) => {
-                r.usage_of_all_candidates = Some(TokenUsage::of(&r.sequences));
-                r.sequences = keep(std::mem::take(&mut r.sequences), &kept);
-                r.streams = keep(std::mem::take(&mut r.streams), &kept);
-                Some(r)
-            }
-            Err(e) => {
-                r.fail(e);
-                None
-            }
+    /// Narrows the best-of requests among `finished` to their best candidates (see
+    /// [`super::rerank`]), ranking all of them in shared forward calls (each on its own if the
+    /// shared ranking panicked); a request whose ranking failed is told so and left out.
+    fn keep_best(&self, stepper: &mut Stepper<'_>, finished: Vec<Running>) -> Vec<Running> {
+        let reranks: Vec<Option<Rerank>> = finished
+            .iter()
+            .map(|r| r.queued.checked.rerank.clone())
+            .collect();
+        if reranks.iter().all(Option::is_none) {
+            return finished;
         }
+        let rankings: Vec<Ranking<'_>> = finished
+            .iter()
+            .zip(&reranks)
+            .filter_map(|(r, rerank)| {
+                Some(Ranking {
+                    rerank: rerank.as_ref()?,
+                    candidates: &r.sequences,
+                    best_of: r.queued.checked.params.best_of,
+                })
+            })
+            .collect();
+        let outcomes: Vec<Result<Vec<usize>, EngineError>> =
+            match catch_unwind(AssertUnwindSafe(|| {
+                choose_together(&self.bundle, stepper, &rankings)
+            })) {
+                Ok(all) => all
+                    .into_iter()
+                    .map(|one| guarded("ranking the candidates", || one))
+                    .collect(),
+                Err(_) => rankings
+                    .iter()
+                    .map(|one| {
+                        guarded("ranking the candidates", || {
+                            choose_together(&self.bundle, stepper, std::slice::from_ref(one))
+                                .remove(0)
+                        })
+                    })
+                    .collect(),
+            };
+        let mut outcomes = outcomes.into_iter();
+        finished
+            .into_iter()
+            .zip(reranks)
+            .filter_map(|(mut r, rerank)| {
+                if rerank.is_none() {
+                    return Some(r);
+                }
+                match outcomes.next()? {
+                    Ok(kept) => {
+                        r.usage_of_all_candidates = Some(TokenUsage::of(&r.sequences));
+                        r.sequences = keep(std::mem::take(&mut r.sequences), &kept);
+                        r.streams = keep(std::mem::take(&mut r.streams), &kept);
+                        Some(r)
+                    }
+                    Err(e) => {
+                        r.fail(e);
+                        None
+                    }
+                }
+            })
+            .collect()
     }
 
     /// Decodes the motions of all requests that finished this step in shared VQ-VAE batches
