@@ -45,6 +45,9 @@ pub struct LoadArgs {
     /// Answer length limit of each request, in tokens.
     #[arg(long, default_value_t = 48)]
     max_tokens: usize,
+    /// Candidates per sample of each request, the best kept (`best_of`; REST text commands).
+    #[arg(long, default_value_t = 1)]
+    best_of: usize,
     #[arg(long, default_value = "walk forward, then turn left")]
     text: String,
     /// Send goal requests for this point "X,Y" (metres) instead of the text command.
@@ -151,6 +154,9 @@ pub fn run(args: LoadArgs) -> anyhow::Result<()> {
 async fn drive(args: LoadArgs) -> anyhow::Result<()> {
     let levels = args.concurrency.clone();
     let command = Command::of(&args)?;
+    if args.best_of > 1 && (args.protocol != Protocol::Rest || args.goal.is_some()) {
+        bail!("--best-of ranks the answers of plain REST text commands only");
+    }
     let (base, bundle_name) = match &args.url {
         Some(url) => (url.trim_end_matches('/').to_string(), url.clone()),
         None => start_server(&args).await?,
@@ -180,7 +186,8 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
         for _ in 0..concurrency {
             let (client, base, next, command) =
                 (client.clone(), base.clone(), next.clone(), command.clone());
-            let (max_tokens, protocol, mut grpc) = (args.max_tokens, args.protocol, channels.pop());
+            let (max_tokens, best_of) = (args.max_tokens, args.best_of);
+            let (protocol, mut grpc) = (args.protocol, channels.pop());
             workers.push(tokio::spawn(async move {
                 let mut results = Vec::new();
                 loop {
@@ -193,7 +200,11 @@ async fn drive(args: LoadArgs) -> anyhow::Result<()> {
                         Some(grpc) => one_stream(grpc, &command, max_tokens, seed).await,
                         None => {
                             let sse = protocol == Protocol::RestSse;
-                            one_request(&client, &base, &command, max_tokens, seed, sse).await
+                            let shape = Shape {
+                                max_tokens,
+                                best_of,
+                            };
+                            one_request(&client, &base, &command, shape, seed, sse).await
                         }
                     };
                     results.push(result);
@@ -308,16 +319,27 @@ async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
     bail!("the benchmark server did not come up")
 }
 
+/// The options every request of a load sends besides its seed.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Shape {
+    pub(super) max_tokens: usize,
+    pub(super) best_of: usize,
+}
+
 pub(super) async fn one_request(
     client: &reqwest::Client,
     base: &str,
     command: &Command,
-    max_tokens: usize,
+    shape: Shape,
     seed: u64,
     stream: bool,
 ) -> anyhow::Result<Timing> {
     let started = Instant::now();
-    let body = command.body(json!({"seed": seed, "max_tokens": max_tokens}), stream);
+    let mut options = json!({"seed": seed, "max_tokens": shape.max_tokens});
+    if shape.best_of > 1 {
+        options["best_of"] = json!(shape.best_of);
+    }
+    let body = command.body(options, stream);
     let response = client
         .post(format!("{base}{}", command.path()))
         .json(&body)

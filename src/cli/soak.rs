@@ -10,7 +10,7 @@ use anyhow::Context;
 use clap::Args;
 use serde_json::json;
 
-use super::load::{one_request, one_stream, percentiles, Command};
+use super::load::{one_request, one_stream, percentiles, Command, Shape};
 use super::print_json;
 use motionglot_server::grpc::pb::motion_glot_service_client::MotionGlotServiceClient;
 
@@ -88,14 +88,18 @@ async fn drive(args: SoakArgs) -> anyhow::Result<()> {
         let (client, base, mut grpc) = (client.clone(), base.clone(), grpc.clone());
         let (window, stop, seeds, max_tokens) =
             (window.clone(), stop.clone(), seeds.clone(), args.max_tokens);
+        let shape = Shape {
+            max_tokens,
+            best_of: 1,
+        };
         workers.push(tokio::spawn(async move {
             let mut turn = worker;
             while !stop.load(Ordering::Relaxed) {
                 let seed = seeds.fetch_add(1, Ordering::Relaxed);
                 let command = Command::Text(COMMANDS[turn % COMMANDS.len()].to_string());
                 let result = match turn % 3 {
-                    0 => one_request(&client, &base, &command, max_tokens, seed, false).await,
-                    1 => one_request(&client, &base, &command, max_tokens, seed, true).await,
+                    0 => one_request(&client, &base, &command, shape, seed, false).await,
+                    1 => one_request(&client, &base, &command, shape, seed, true).await,
                     _ => one_stream(&mut grpc, &command, max_tokens, seed).await,
                 };
                 let mut w = window.lock().unwrap_or_else(|e| e.into_inner());
