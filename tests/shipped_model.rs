@@ -257,8 +257,8 @@ fn robot_samples_as_written(text: &str, seed: &str) -> Value {
 
 #[test]
 fn held_out_words_the_model_never_read_are_read_as_synonyms() {
-    // "rearward" (a test-only direction word) and "cheerfully" / "merrily" (test-only mood
-    // words) occur in no training text; the bundle's synonyms.tsv reads them as WordNet
+    // "rearward" (a test-only direction word), "halts" and "cheerfully" / "merrily" (test-only
+    // mood words) occur in no training text; the bundle's synonyms.tsv reads them as WordNet
     // synonyms the model did read.
     let out = generate(&[
         "--task",
@@ -303,6 +303,24 @@ fn held_out_words_the_model_never_read_are_read_as_synonyms() {
     assert!(
         alone < n,
         "\"side step to the left\" stepped left in {alone} of 8 samples without synonyms"
+    );
+    // "halts" is a form of the test-only "halt": the thesaurus's inflected rows read it as
+    // the training texts' "stops".
+    let still = |s: &Value| {
+        let end = &s["end_pose"];
+        ["x", "y", "heading"]
+            .iter()
+            .all(|axis| end[*axis].as_f64().unwrap().abs() < 0.2)
+    };
+    let n = passing(&robot_samples("halts for two seconds", "51"), still);
+    assert!(n >= 6, "\"halts\" stood still in {n} of 8 samples");
+    let alone = passing(
+        &robot_samples_as_written("halts for two seconds", "51"),
+        still,
+    );
+    assert!(
+        alone < n,
+        "\"halts\" stood still in {alone} of 8 samples without synonyms"
     );
     for (text, seed) in [
         ("cheerfully walk forward", "32"),

@@ -141,3 +141,19 @@ motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-tes
 motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+
+# Leg 8 (2026-12-21, v2.7): leg 7's weights trained 12,000 steps more with a schedule of their
+# own (peak learning rate 2e-4 after 300 steps, cosine to 2e-5), seed 8, leg 7's data, draw
+# weights and distractor share. The bundle's synonyms.tsv is written by the export from the
+# thesaurus with the grammar's verbs and adverbs and the inflected forms (2,596 entries).
+motionglot train gpt --data data-full --human-vqvae leg3/vq-human --robot-vqvae leg2/vq-robot \
+  --out leg8/gpt --init-from leg7/gpt --steps 12000 --batch 16 --lr 2e-4 --warmup 300 \
+  --text-vocab 1024 --goal-init fixed-grid --val-every 1000 --val-per-task 32 \
+  --checkpoint-every 250 --seed 8 \
+  --task-weight robot=3 --task-weight caption-robot=1.5 --task-weight caption-human=0.5 \
+  --distractor-share 0.25 > logs/gpt.json 2> logs/gpt-steps-leg8-0-12000.log
+motionglot train export --checkpoint leg8/gpt --out models/motionglot-tiny --data data-full
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
