@@ -548,6 +548,16 @@ async fn results_do_not_depend_on_batching() {
     );
 }
 
+/// The motion tokens of every sample of an answer.
+fn sample_tokens(answer: &Value) -> Vec<Value> {
+    answer["samples"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["tokens"].clone())
+        .collect()
+}
+
 #[tokio::test]
 async fn best_of_keeps_one_of_the_candidates_that_plain_samples_of_the_same_seed_are() {
     let server = Server::start(&[]);
@@ -560,15 +570,7 @@ async fn best_of_keeps_one_of_the_candidates_that_plain_samples_of_the_same_seed
         assert_eq!(status, 200, "{plain}");
         let (status, ranked) = server.post(path, body(2, 3)).await;
         assert_eq!(status, 200, "{ranked}");
-        let tokens = |v: &Value| -> Vec<Value> {
-            v["samples"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|s| s["tokens"].clone())
-                .collect()
-        };
-        let (candidates, kept) = (tokens(&plain), tokens(&ranked));
+        let (candidates, kept) = (sample_tokens(&plain), sample_tokens(&ranked));
         assert_eq!(kept.len(), 2);
         // Sample i of best_of 3 is one of candidates 3i..3i+3: the seeds of plain samples.
         for (i, sample) in kept.iter().enumerate() {
@@ -615,19 +617,11 @@ async fn best_of_requests_ranked_together_keep_what_they_keep_alone() {
             json!({"text": "walk back", "options": {"seed": 7, "best_of": 2, "max_tokens": 8}}),
         ),
     ];
-    let tokens = |v: &Value| -> Vec<Value> {
-        v["samples"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|s| s["tokens"].clone())
-            .collect()
-    };
     let mut alone = Vec::new();
     for (path, body) in &requests {
         let (status, answer) = server.post(path, body.clone()).await;
         assert_eq!(status, 200, "{answer}");
-        alone.push(tokens(&answer));
+        alone.push(sample_tokens(&answer));
     }
     for _ in 0..3 {
         let (a, b, c) = tokio::join!(
@@ -637,7 +631,7 @@ async fn best_of_requests_ranked_together_keep_what_they_keep_alone() {
         );
         for (i, (status, answer)) in [a, b, c].into_iter().enumerate() {
             assert_eq!(status, 200, "{answer}");
-            assert_eq!(tokens(&answer), alone[i], "request {i}");
+            assert_eq!(sample_tokens(&answer), alone[i], "request {i}");
         }
     }
 }

@@ -1,6 +1,7 @@
 //! The synonyms a bundle carries (see `motionglot_core::model::synonyms`), built from
 //! `data/lexicon/thesaurus.tsv` (WordNet 3.0 synonyms, similar adjectives and derived adverbs of
-//! the lexicon's words, and VADER's strongly negative words; `scripts/lexicon/derive.py`) and
+//! the lexicon's words and the grammar's verbs and adverbs, the inflected forms of verbs and
+//! nouns, and VADER's strongly negative words; `scripts/lexicon/derive.py`) and
 //! the texts a model was trained on: every word or phrase of the thesaurus that the texts never
 //! use gets the first of its candidates that they do use, and a compound the texts write closed
 //! or hyphenated is read in their spelling, however the user writes it (closed, hyphenated or
