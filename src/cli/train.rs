@@ -94,6 +94,10 @@ pub struct VqArgs {
     /// root's yaw-velocity error; human only, 0: off).
     #[arg(long, default_value_t = 0.0)]
     heading_weight: f64,
+    /// Weight of a term on the path the decoded root drifts from (the running sum of its
+    /// ground-plane velocity error; human only, 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    root_path_weight: f64,
     /// Codebook size (default: 256 human, 128 robot).
     #[arg(long)]
     nb_code: Option<usize>,
@@ -314,6 +318,7 @@ fn train_vq(args: VqArgs) -> anyhow::Result<()> {
         window: args.window,
         arm_weight: args.arm_weight,
         heading_weight: args.heading_weight,
+        root_path_weight: args.root_path_weight,
         decoder_only: args.decoder_only,
         lr: args.lr,
         warmup: args.warmup,

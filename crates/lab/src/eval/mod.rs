@@ -354,6 +354,16 @@ mod tests {
         assert_eq!(report.caption_robot.samples, 4);
         assert!(report.text_to_robot.direction_adherence.is_some());
         assert!(report.text_to_human.real_accuracy.is_some());
+        for human in [&report.text_to_human, &report.qa] {
+            // Every prompt names at least one action, a composition two.
+            let named: usize = human.by_action.iter().map(|a| a.prompts).sum();
+            assert!(named >= human.prompts && named <= 2 * human.prompts);
+            assert!(human
+                .by_action
+                .iter()
+                .all(|a| (a.prompts > 0) == a.real_accuracy.is_some()));
+        }
+        assert!(report.markdown().contains("## Human motions: actions"));
         assert!(report.caption_robot.bleu4.is_some());
         let json = serde_json::to_value(&report).unwrap();
         for section in [

@@ -59,6 +59,22 @@ pub struct AccuracyGroup {
     pub accuracy: Option<f64>,
 }
 
+/// Action accuracy over the text-to-human or Q&A prompts that name one action (alone or in a
+/// composition): of the generated motions, of the real ones and of the real ones after a round
+/// trip through the human VQ-VAE, so that an action the tokenizer loses shows as such.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ActionAccuracy {
+    pub action: String,
+    pub prompts: usize,
+    pub accuracy: Option<f64>,
+    pub real_accuracy: Option<f64>,
+    pub round_trip_accuracy: Option<f64>,
+    /// The action the missed generated motions, and the missed round trips, are most often
+    /// classified as.
+    pub generated_read_as: Option<String>,
+    pub round_trip_read_as: Option<String>,
+}
+
 /// Direction adherence over a subset of the text-to-robot prompts.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AdherenceGroup {
@@ -229,6 +245,9 @@ pub struct JointError {
     pub joint: String,
     pub mean_error_mm: Option<f64>,
     pub root_relative_error_mm: Option<f64>,
+    /// Mean speed relative to the pelvis (m/s) of the real and of the reconstructed motions.
+    pub real_speed_m_s: Option<f64>,
+    pub reconstructed_speed_m_s: Option<f64>,
 }
 
 /// How high the waving wrist peaks above its shoulder (m, y up), real against reconstructed.
@@ -260,6 +279,7 @@ pub struct HumanReport {
     /// a test-only phrasing.
     pub seen_phrasing: AccuracyGroup,
     pub novel_phrasing: AccuracyGroup,
+    pub by_action: Vec<ActionAccuracy>,
     /// Between classifier features of generated and real motions.
     pub fid: Option<f64>,
     pub diversity: Option<f64>,
@@ -723,6 +743,7 @@ impl EvalReport {
              paper's. ↑ higher is better, ↓ lower, → closer to real.\n",
         );
         out.push_str(&self.text_to_robot.steps_markdown());
+        out.push_str(&actions_markdown(&self.text_to_human, &self.qa));
         out.push_str(&self.human_vqvae.markdown());
         out
     }
@@ -762,6 +783,32 @@ impl TextToRobotReport {
     }
 }
 
+/// A section of its own: which actions the model, and the tokenizer before it, miss.
+fn actions_markdown(human: &HumanReport, qa: &HumanReport) -> String {
+    let mut out = String::from(
+        "\n## Human motions: actions\n\nAction accuracy by action, over the prompts that name \
+         it (a composition counts for both of its actions): generated, real, and real through \
+         the VQ-VAE, with the action that missed motions are most often read as.\n\n\
+         | Task | Action | Prompts | Generated % | Real % | Through the VQ-VAE % | Generated, missed, read as | Through the VQ-VAE, missed, read as |\n\
+         |---|---|---:|---:|---:|---:|---|---|\n",
+    );
+    for (task, report) in [("Text → human", human), ("Q&A → human", qa)] {
+        for a in report.by_action.iter().filter(|a| a.prompts > 0) {
+            out.push_str(&format!(
+                "| {task} | {} | {} | {} | {} | {} | {} | {} |\n",
+                a.action,
+                a.prompts,
+                cell(a.accuracy, 1),
+                cell(a.real_accuracy, 1),
+                cell(a.round_trip_accuracy, 1),
+                a.generated_read_as.as_deref().unwrap_or("–"),
+                a.round_trip_read_as.as_deref().unwrap_or("–"),
+            ));
+        }
+    }
+    out
+}
+
 impl HumanVqReport {
     /// A section of its own: the per-joint table does not fit the metrics table.
     fn markdown(&self) -> String {
@@ -771,7 +818,8 @@ impl HumanVqReport {
              position error {} mm as recovered (root drift included), {} mm relative to the \
              pelvis. Waves: {}; the waving wrist peaks {} m above the shoulder in the real \
              motions ({} % of them above it) and {} m in the reconstructions ({} %).\n\n\
-             | Joint | Mean error (mm) | Relative to the pelvis (mm) |\n|---|---:|---:|\n",
+             | Joint | Mean error (mm) | Relative to the pelvis (mm) | Speed relative to the \
+             pelvis, real (m/s) | … reconstructed (m/s) |\n|---|---:|---:|---:|---:|\n",
             self.motions,
             self.failed,
             self.frames,
@@ -785,10 +833,12 @@ impl HumanVqReport {
         );
         for j in &self.per_joint {
             out.push_str(&format!(
-                "| {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} |\n",
                 j.joint,
                 cell(j.mean_error_mm, 1),
-                cell(j.root_relative_error_mm, 1)
+                cell(j.root_relative_error_mm, 1),
+                cell(j.real_speed_m_s, 3),
+                cell(j.reconstructed_speed_m_s, 3)
             ));
         }
         out

@@ -6,12 +6,13 @@ use motionglot_core::model::template::Task;
 use motionglot_core::motion::human::{recover_from_ric, Pose};
 
 use super::{mmod_prompt_count, percent, uses_held_out_phrasing};
+use crate::data::ActionKind;
 use crate::eval::classifier::{
     class_index, joint_features, set_match, ActionClassifier, ClassifierConfig, Example,
 };
 use crate::eval::data::spread_indices;
 use crate::eval::metrics::{fid, mmod};
-use crate::eval::report::{AccuracyGroup, HumanReport};
+use crate::eval::report::{AccuracyGroup, ActionAccuracy, HumanReport};
 use crate::eval::runner::{Job, Outcome, Prompt, Sample};
 use crate::eval::{phase_seed, Context, EvalData, EvalError, Phase};
 
@@ -111,7 +112,28 @@ fn joints_of(outcome: &Outcome) -> Option<&[Pose]> {
 struct Judged {
     judged: usize,
     correct: Vec<usize>,
+    /// Per judged motion: its prompt and the class the classifier scores highest.
+    top_class: Vec<(usize, usize)>,
     embeddings: Vec<Vec<f64>>,
+}
+
+impl Judged {
+    /// Among the motions of prompts naming `class` that were judged wrong, the class they are
+    /// most often read as instead (one the prompt does not name).
+    fn mostly_read_as(&self, class: usize, prompts: &[HumanPrompt]) -> Option<&'static str> {
+        let mut counts = [0usize; ActionKind::ALL.len()];
+        for &(i, top) in &self.top_class {
+            let labels = &prompts[i].labels;
+            if labels.contains(&class) && !labels.contains(&top) && !self.correct.contains(&i) {
+                counts[top] += 1;
+            }
+        }
+        let (best, &count) = counts
+            .iter()
+            .enumerate()
+            .max_by_key(|&(c, n)| (n, -(c as i64)))?;
+        (count > 0).then(|| ActionKind::ALL[best].label())
+    }
 }
 
 /// Classifies `motions` (prompt index, joint features) against their prompts' labels.
@@ -127,11 +149,54 @@ fn judge(
         .filter(|((i, _), c)| set_match(&c.scores, &prompts[*i].labels))
         .map(|((i, _), _)| *i)
         .collect();
+    let top_class = motions
+        .iter()
+        .zip(&classified)
+        .map(|((i, _), c)| {
+            let top = (0..c.scores.len())
+                .max_by(|&a, &b| c.scores[a].total_cmp(&c.scores[b]).then(b.cmp(&a)))
+                .unwrap_or(0);
+            (*i, top)
+        })
+        .collect();
     Ok(Judged {
         judged: motions.len(),
         correct,
+        top_class,
         embeddings: classified.into_iter().map(|c| c.embedding).collect(),
     })
+}
+
+/// Accuracy per action class over the prompts that carry it (a motion that failed counts as
+/// missed, as in the task's accuracy).
+fn by_action(
+    prompts: &[HumanPrompt],
+    generated: &Judged,
+    real: &Judged,
+    round_trip: &Judged,
+) -> Vec<ActionAccuracy> {
+    ActionKind::ALL
+        .iter()
+        .map(|&kind| {
+            let class = class_index(kind);
+            let with: Vec<usize> = (0..prompts.len())
+                .filter(|&i| prompts[i].labels.contains(&class))
+                .collect();
+            let rate = |correct: &[usize]| {
+                let hits = with.iter().filter(|i| correct.contains(i)).count();
+                percent(hits, with.len())
+            };
+            ActionAccuracy {
+                action: kind.label().to_owned(),
+                prompts: with.len(),
+                accuracy: rate(&generated.correct),
+                real_accuracy: rate(&real.correct),
+                round_trip_accuracy: rate(&round_trip.correct),
+                generated_read_as: generated.mostly_read_as(class, prompts).map(str::to_owned),
+                round_trip_read_as: round_trip.mostly_read_as(class, prompts).map(str::to_owned),
+            }
+        })
+        .collect()
 }
 
 pub(in crate::eval) fn human_task(
@@ -176,7 +241,7 @@ pub(in crate::eval) fn human_task(
         .collect();
     let failed = prompts.len() - generated.len();
     let generated = judge(classifier, &generated, prompts)?;
-    let correct = generated.correct;
+    let correct = &generated.correct;
     let hits = correct.len();
     let group = |novel: bool| {
         let prompts_in = prompts.iter().filter(|p| p.novel_phrasing == novel).count();
@@ -233,6 +298,7 @@ pub(in crate::eval) fn human_task(
         accuracy: percent(hits, prompts.len()),
         seen_phrasing: group(false),
         novel_phrasing: group(true),
+        by_action: by_action(prompts, &generated, &real, &round_trip),
         real_accuracy: percent(real.correct.len(), real.judged),
         round_trip_accuracy: percent(round_trip.correct.len(), round_trip.judged),
         round_trip_diversity: cx.diversity(&round_trip.embeddings, salt + 2),

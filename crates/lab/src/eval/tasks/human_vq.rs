@@ -25,6 +25,8 @@ pub(in crate::eval) fn human_vq(cx: &Context, data: &EvalData) -> HumanVqReport 
         indices.len()
     ));
     let (mut sums, mut relative) = ([0f64; JOINT_COUNT], [0f64; JOINT_COUNT]);
+    let (mut real_speed, mut recon_speed) = ([0f64; JOINT_COUNT], [0f64; JOINT_COUNT]);
+    let mut steps = 0usize;
     let (mut frames, mut failed) = (0usize, 0usize);
     let mut waves = Vec::new();
     for &i in &indices {
@@ -41,16 +43,21 @@ pub(in crate::eval) fn human_vq(cx: &Context, data: &EvalData) -> HumanVqReport 
             }
         }
         frames += real.len().min(recon.len());
+        steps += real.len().saturating_sub(1);
+        add_pose_speeds(&real, &mut real_speed);
+        add_pose_speeds(&recon, &mut recon_speed);
         waves.extend(wave_heights(sample, &real, &recon));
     }
     let mm = |sum: f64, count: usize| (count > 0).then(|| 1000.0 * sum / count as f64);
-    let per_joint = JOINT_NAMES
-        .iter()
-        .zip(sums.iter().zip(&relative))
-        .map(|(name, (&sum, &rel))| JointError {
-            joint: (*name).to_owned(),
-            mean_error_mm: mm(sum, frames),
-            root_relative_error_mm: mm(rel, frames),
+    let fps = f64::from(motionglot_core::motion::human::FPS);
+    let speed = |sum: f64| (steps > 0).then(|| sum * fps / steps as f64);
+    let per_joint = (0..JOINT_COUNT)
+        .map(|j| JointError {
+            joint: JOINT_NAMES[j].to_owned(),
+            mean_error_mm: mm(sums[j], frames),
+            root_relative_error_mm: mm(relative[j], frames),
+            real_speed_m_s: speed(real_speed[j]),
+            reconstructed_speed_m_s: speed(recon_speed[j]),
         })
         .collect::<Vec<_>>();
     let mean_error_mm = mm(sums.iter().sum(), frames * JOINT_COUNT);
@@ -63,6 +70,18 @@ pub(in crate::eval) fn human_vq(cx: &Context, data: &EvalData) -> HumanVqReport 
         root_relative_error_mm,
         per_joint,
         waves: summarise_waves(&waves),
+    }
+}
+
+/// Adds each joint's frame-to-frame displacement relative to the pelvis (m): summed over a
+/// clip and divided by its steps, the pose's speed, which a decoder that jitters inflates.
+fn add_pose_speeds(poses: &[Pose], sums: &mut [f64; JOINT_COUNT]) {
+    for pair in poses.windows(2) {
+        for (joint, sum) in sums.iter_mut().enumerate() {
+            let before = sub(pair[0][joint], pair[0][0]);
+            let after = sub(pair[1][joint], pair[1][0]);
+            *sum += f64::from(norm(sub(after, before)));
+        }
     }
 }
 
@@ -142,6 +161,23 @@ fn summarise_waves(waves: &[(f32, f32)]) -> WaveHeights {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pose_speeds_leave_out_the_root_and_add_each_step() {
+        let pose = |pelvis: f32, wrist: f32| {
+            let mut p: Pose = [[0.0; 3]; JOINT_COUNT];
+            p[0] = [pelvis, 0.0, 0.0];
+            p[WRISTS[1]] = [pelvis + wrist, 1.0, 0.0];
+            p
+        };
+        // The body walks 1 m a frame; the wrist moves 0.1 then 0.3 m relative to it.
+        let poses = [pose(0.0, 0.0), pose(1.0, 0.1), pose(2.0, 0.4)];
+        let mut sums = [0f64; JOINT_COUNT];
+        add_pose_speeds(&poses, &mut sums);
+        assert!((sums[WRISTS[1]] - 0.4).abs() < 1e-6);
+        assert_eq!(sums[0], 0.0);
+        assert!(sums[SHOULDERS[0]].abs() < 1e-6);
+    }
 
     #[test]
     fn wave_summary_counts_peaks_above_the_shoulder() {

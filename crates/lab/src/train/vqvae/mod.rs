@@ -12,7 +12,8 @@
 //! codebook initialised from encoder outputs on the first batch, random 64-frame windows.
 //! The velocity term is T2M-GPT's for HumanML3D features (smooth L1 of the root-relative joint
 //! positions, channels 4..67); for robot velocities it is the smooth L1 of the frame-to-frame
-//! differences. `arm_weight` adds a term of our own on the arm joints' positions.
+//! differences. `arm_weight`, `heading_weight` and `root_path_weight` add terms of our own on
+//! the arm joints' positions and on the heading and path the decoded root drifts to.
 //!
 //! A checkpoint directory holds `vqvae.safetensors` (weights + `normalization.mean/std`),
 //! `ema.safetensors` (EMA counts and sums) and `state.json` ([`VqState`]). The AdamW moments
@@ -41,7 +42,7 @@ use super::{clip_gradients, learning_rate, seeded_init, Progress};
 use checkpoint::save_checkpoint;
 use ema::Ema;
 use motionglot_core::model::vqvae::VqVaeConfig;
-use network::{initial_value, optimised_vars};
+use network::{initial_value, optimised_vars, ExtraTerms};
 
 pub use checkpoint::{
     load_checkpoint, LossPoint, VqCheckpoint, VqState, EMA_FILE, STATE_FILE, WEIGHTS_FILE,
@@ -89,6 +90,12 @@ pub struct VqTrainOptions {
     /// further off, and every root-relative quantity downstream with it.
     #[serde(default)]
     pub heading_weight: f64,
+    /// Weight of a smooth-L1 term on the running sum of the root's ground-plane velocity error
+    /// along the window, i.e. on the path the decoded motion drifts from (human only; 0: off):
+    /// the root position is the integral of that velocity, so small per-frame errors carry the
+    /// whole body metres off over a clip.
+    #[serde(default)]
+    pub root_path_weight: f64,
     /// Train the decoder alone: the encoder and codebook stay as loaded, so every motion keeps
     /// its codes and a GPT trained on them stays valid (a fine-tune of how codes are decoded).
     #[serde(default)]
@@ -113,6 +120,7 @@ impl Default for VqTrainOptions {
             max_val_windows: 256,
             arm_weight: 0.0,
             heading_weight: 0.0,
+            root_path_weight: 0.0,
             decoder_only: false,
             quiet: false,
         }
@@ -214,6 +222,11 @@ pub fn train_vqvae(
     let elapsed_before = state.elapsed_s;
     let (mut acc, mut acc_n) = ([0f64; 4], 0usize);
     let d = cfg.input_dim;
+    let terms = ExtraTerms {
+        arm: opts.arm_weight,
+        heading: opts.heading_weight,
+        root_path: opts.root_path_weight,
+    };
     let rewarm = if resumed_at > 0 {
         20.min(opts.warmup.max(1))
     } else {
@@ -234,7 +247,7 @@ pub fn train_vqvae(
         }
         let xmax = batch.iter().fold(0f32, |m, v| m.max(v.abs()));
         let x = Tensor::from_vec(batch, (opts.batch, opts.window, d), &Device::Cpu)?;
-        let f = model.forward(&x, opts.arm_weight, opts.heading_weight)?;
+        let f = model.forward(&x, &terms)?;
         let mut grads = f.total.backward()?;
         clip_gradients(&mut grads, &trainable, 1.0)?;
         opt.step(&grads)?;
@@ -456,6 +469,7 @@ pub(crate) mod tests {
         let opts = VqTrainOptions {
             decoder_only: true,
             heading_weight: 0.5,
+            root_path_weight: 0.5,
             ..options(10)
         };
         let report = train_vqvae(

@@ -2,6 +2,7 @@
 //! under T2M-GPT's parameter names, the training objective, and the parameters' initialisation.
 
 use std::collections::HashMap;
+use std::ops::Range;
 
 use anyhow::Context;
 use candle_core::{DType, Device, Tensor, Var};
@@ -166,6 +167,27 @@ pub struct TrainableVqVae {
     codebook: Var,
 }
 
+/// HumanML3D's root channels: the yaw velocity, whose running sum is the heading, and the
+/// velocity in the ground plane, whose running sum is the path.
+const YAW_VELOCITY: Range<usize> = 0..1;
+const GROUND_VELOCITY: Range<usize> = 1..3;
+
+/// Smooth L1 of the running sum along time of the error on `channels`, which are rates: the
+/// sum is how far the quantity they are the rate of (the heading, the position) has drifted by
+/// each frame, in the channels' normalised units; a per-frame error counts each slip once.
+fn running_error(out: &Tensor, x: &Tensor, channels: Range<usize>) -> candle_core::Result<Tensor> {
+    let of = |m: &Tensor| m.narrow(2, channels.start, channels.len());
+    smooth_l1(&(of(out)? - of(x)?)?.cumsum(1)?)
+}
+
+/// Weights of the objective's terms beyond T2M-GPT's (0: off).
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct ExtraTerms {
+    pub arm: f64,
+    pub heading: f64,
+    pub root_path: f64,
+}
+
 /// One training forward: the loss terms and what the EMA update needs.
 pub(super) struct Forward {
     pub(super) total: Tensor,
@@ -271,15 +293,10 @@ impl TrainableVqVae {
             .argmin(1)
     }
 
-    /// `arm_weight` and `heading_weight` scale the extra terms on the arm joints' positions and
-    /// on the drifting heading (see [`super::VqTrainOptions`]); they apply to human features
+    /// `terms` scales the extra terms on the arm joints' positions, the drifting heading and
+    /// the drifting root path (see [`super::VqTrainOptions`]); they apply to human features
     /// only.
-    pub(super) fn forward(
-        &self,
-        x: &Tensor,
-        arm_weight: f64,
-        heading_weight: f64,
-    ) -> candle_core::Result<Forward> {
+    pub(super) fn forward(&self, x: &Tensor, terms: &ExtraTerms) -> candle_core::Result<Forward> {
         let z = self.encode(x)?;
         let (b, t, c) = z.dims3()?;
         let flat = z.reshape((b * t, c))?;
@@ -291,16 +308,16 @@ impl TrainableVqVae {
         let recon = smooth_l1(&(&out - x)?)?;
         let vel = self.velocity_loss(&out, x)?;
         let mut total = ((&recon + (&vel * VEL_WEIGHT)?)? + (&commit * COMMIT_BETA)?)?;
-        if arm_weight > 0.0 && self.cfg.input_dim >= RIC_START + RIC_LEN {
+        let human = self.cfg.input_dim >= RIC_START + RIC_LEN;
+        if terms.arm > 0.0 && human {
             let arm = |m: &Tensor| m.narrow(2, ARM_RIC.start, ARM_RIC.len());
-            total = (total + (smooth_l1(&(arm(&out)? - arm(x)?)?)? * arm_weight)?)?;
+            total = (total + (smooth_l1(&(arm(&out)? - arm(x)?)?)? * terms.arm)?)?;
         }
-        if heading_weight > 0.0 && self.cfg.input_dim >= RIC_START + RIC_LEN {
-            // Channel 0 is the root's yaw velocity; its running error is the heading error
-            // (in the normalised units of the channel).
-            let yaw = |m: &Tensor| m.narrow(2, 0, 1);
-            let heading_error = (yaw(&out)? - yaw(x)?)?.cumsum(1)?;
-            total = (total + (smooth_l1(&heading_error)? * heading_weight)?)?;
+        if terms.heading > 0.0 && human {
+            total = (total + (running_error(&out, x, YAW_VELOCITY)? * terms.heading)?)?;
+        }
+        if terms.root_path > 0.0 && human {
+            total = (total + (running_error(&out, x, GROUND_VELOCITY)? * terms.root_path)?)?;
         }
         Ok(Forward {
             total,
@@ -390,6 +407,43 @@ mod tests {
         load_checkpoint, train_vqvae, VqStart, VqState, STATE_FILE, WEIGHTS_FILE,
     };
     use motionglot_core::model::vqvae::VqVae;
+
+    /// A constant slip of 0.5 per frame on a velocity channel adds up to 0.5 t by frame t;
+    /// the other channels do not count.
+    #[test]
+    fn running_error_adds_up_a_constant_slip_on_its_channels_only() {
+        let (b, t, c) = (1, 8, 4);
+        let x = Tensor::zeros((b, t, c), DType::F32, &Device::Cpu).unwrap();
+        let slip = |channel: usize| {
+            let mut v = vec![0f32; b * t * c];
+            for frame in 0..t {
+                v[frame * c + channel] = 0.5;
+            }
+            Tensor::from_vec(v, (b, t, c), &Device::Cpu).unwrap()
+        };
+        let error = |out: &Tensor, channels| {
+            running_error(out, &x, channels)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        let expected: f32 = (1..=t)
+            .map(|frame| {
+                let e = 0.5 * frame as f32;
+                if e < 1.0 {
+                    0.5 * e * e
+                } else {
+                    e - 0.5
+                }
+            })
+            .sum::<f32>()
+            / t as f32;
+        assert!((error(&slip(1), 1..2) - expected).abs() < 1e-5);
+        // Over two channels, one of them still: the mean halves.
+        assert!((error(&slip(1), GROUND_VELOCITY) - expected / 2.0).abs() < 1e-5);
+        assert_eq!(error(&slip(3), GROUND_VELOCITY), 0.0);
+        assert_eq!(error(&slip(3), YAW_VELOCITY), 0.0);
+    }
 
     /// Forward equals candle's conv1d; the weight gradient of `sum(out * r)` equals the
     /// hand-computed correlation of `r` with the padded input (the gradient candle's own conv1d
