@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Trains the shipped default model models/motionglot-tiny from scratch on this machine:
 # synthetic datasets -> robot and human VQ-VAEs (in parallel) -> GPT-2 (4 layers, grown to 8
-# for its last two legs) -> bundle -> the human VQ-VAE's decoder fine-tuned.
+# for its last two legs) -> bundle -> the human VQ-VAE's decoder fine-tuned (twice).
 #
 #   scripts/train-default-model.sh [WORK_DIR]      (default WORK_DIR: target/train-default)
 #
@@ -23,6 +23,7 @@ GPT_LEG4_STEPS=${GPT_LEG4_STEPS:-56000}
 GPT_LEG5_STEPS=${GPT_LEG5_STEPS:-72000}
 GPT_LEG7_STEPS=${GPT_LEG7_STEPS:-12000}
 GPT_LEG8_STEPS=${GPT_LEG8_STEPS:-12000}
+VQ_HUMAN_DECODER2_STEPS=${VQ_HUMAN_DECODER2_STEPS:-3000}
 RESUME=${RESUME:-1}
 
 resume_flag=()
@@ -123,5 +124,13 @@ if [[ -f "$WORK/ckpt/gpt8-leg8/train_state.json" ]]; then leg8_start=(--resume);
   --out "$WORK/ckpt/vq-human-decoder" --steps 300 --batch 32 --lr 2e-4 --warmup 20 \
   --val-every 300 --checkpoint-every 300 --log-every 100 --seed 7 \
   > "$WORK/logs/vq-human-decoder.json" 2> "$WORK/logs/vq-human-decoder.log"
-cp "$WORK/ckpt/vq-human-decoder/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
+# Then 3,000 steps more of the decoder alone with a term on the path the decoded root drifts
+# from as well (the running sum of its ground-plane velocity error).
+"$BIN" train vqvae --embodiment human --width 64 --nb-code 256 --data "$WORK/data" \
+  --init-from "$WORK/ckpt/vq-human-decoder" --decoder-only --heading-weight 0.005 \
+  --root-path-weight 0.005 --arm-weight 2.0 --out "$WORK/ckpt/vq-human-decoder2" \
+  --steps "$VQ_HUMAN_DECODER2_STEPS" --batch 32 --lr 2e-4 --warmup 50 --val-every 1000 \
+  --checkpoint-every 500 --log-every 250 --seed 7 \
+  > "$WORK/logs/vq-human-decoder2.json" 2> "$WORK/logs/vq-human-decoder2.log"
+cp "$WORK/ckpt/vq-human-decoder2/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
 echo "trained in $(( $(date +%s) - start )) s; bundle: $OUT" >&2

@@ -157,3 +157,20 @@ motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-tes
 motionglot eval --bundle models/motionglot-tiny --split test --no-synonyms --out-json eval-test-no-synonyms.json --out-md eval-test-no-synonyms.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+
+# Stage 1c (2026-12-21, v2.8): the human VQ-VAE's decoder alone again, from the shipped v2.2
+# decoder, 3,000 steps with a term on the path the decoded root drifts from added to the heading
+# term; the encoder and codebook are unchanged, so the v2.7 GPT stays as trained. Chosen on the
+# val split against 3,000 steps without the path term (model card).
+mkdir -p ft2/vq-human-base
+cp models/motionglot-tiny/vqvae_human.safetensors ft2/vq-human-base/vqvae.safetensors
+motionglot train vqvae --embodiment human --width 64 --nb-code 256 --data data \
+  --init-from ft2/vq-human-base --decoder-only --heading-weight 0.005 --root-path-weight 0.005 \
+  --arm-weight 2.0 --out ft2/path0.005 --steps 3000 --batch 32 --lr 2e-4 --warmup 50 \
+  --val-every 1000 --checkpoint-every 500 --log-every 250 --seed 7 \
+  > logs/vq-human-decoder2.json 2> logs/vq-human-decoder2.log
+cp ft2/path0.005/vqvae.safetensors models/motionglot-tiny/vqvae_human.safetensors
+mv eval-test.json eval-test-v2.7.json && mv eval-test.md eval-test-v2.7.md
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
