@@ -165,8 +165,7 @@ mod tests {
     #[test]
     fn pose_speeds_leave_out_the_root_and_add_each_step() {
         let pose = |pelvis: f32, wrist: f32| {
-            let mut p: Pose = [[0.0; 3]; JOINT_COUNT];
-            p[0] = [pelvis, 0.0, 0.0];
+            let mut p: Pose = [[pelvis, 0.0, 0.0]; JOINT_COUNT];
             p[WRISTS[1]] = [pelvis + wrist, 1.0, 0.0];
             p
         };
