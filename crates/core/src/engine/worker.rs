@@ -26,7 +26,7 @@ use super::generate::GenerateError;
 use super::goal_plan;
 use super::output::{decode_finished, FinishOptions};
 use super::request::CheckedRequest;
-use super::rerank::{choose_together, keep, Ranking, Rerank};
+use super::rerank::{choose_together, keep, Ranking};
 use super::stepper::{Checkpoint, Sequence, Stepper};
 use super::stream::{decode_due, DueDecode, SampleStream};
 use crate::model::bundle::ModelBundle;
@@ -634,19 +634,18 @@ impl Worker {
     /// [`super::rerank`]), ranking all of them in shared forward calls (each on its own if the
     /// shared ranking panicked); a request whose ranking failed is told so and left out.
     fn keep_best(&self, stepper: &mut Stepper<'_>, finished: Vec<Running>) -> Vec<Running> {
-        let reranks: Vec<Option<Rerank>> = finished
+        let ranked: Vec<bool> = finished
             .iter()
-            .map(|r| r.queued.checked.rerank.clone())
+            .map(|r| r.queued.checked.rerank.is_some())
             .collect();
-        if reranks.iter().all(Option::is_none) {
+        if !ranked.contains(&true) {
             return finished;
         }
         let rankings: Vec<Ranking<'_>> = finished
             .iter()
-            .zip(&reranks)
-            .filter_map(|(r, rerank)| {
+            .filter_map(|r| {
                 Some(Ranking {
-                    rerank: rerank.as_ref()?,
+                    rerank: r.queued.checked.rerank.as_ref()?,
                     candidates: &r.sequences,
                     best_of: r.queued.checked.params.best_of,
                 })
@@ -673,9 +672,9 @@ impl Worker {
         let mut outcomes = outcomes.into_iter();
         finished
             .into_iter()
-            .zip(reranks)
-            .filter_map(|(mut r, rerank)| {
-                if rerank.is_none() {
+            .zip(ranked)
+            .filter_map(|(mut r, ranked)| {
+                if !ranked {
                     return Some(r);
                 }
                 match outcomes.next()? {
