@@ -155,6 +155,13 @@ impl Config {
                 self.n_embd, self.n_head
             )));
         }
+        if self.head_dim() > attention::MAX_HEAD_DIM {
+            return Err(GptError::Config(format!(
+                "attention heads of {} channels are wider than the {} supported",
+                self.head_dim(),
+                attention::MAX_HEAD_DIM
+            )));
+        }
         // HF's "gelu_new", "gelu_pytorch_tanh" and "gelu_fast" are all the tanh approximation.
         if !matches!(
             self.activation_function.as_str(),

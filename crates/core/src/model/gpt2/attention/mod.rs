@@ -11,6 +11,9 @@ use super::Config;
 /// Positions per key block.
 const KEY_BLOCK: usize = 16;
 
+/// The widest attention head (GPT-2's are 64 wide); [`Config::validate`] refuses wider ones.
+pub(super) const MAX_HEAD_DIM: usize = 128;
+
 /// Keys and values of one layer of one sequence.
 ///
 /// Keys are stored transposed in blocks of [`KEY_BLOCK`] positions — per block, per channel,

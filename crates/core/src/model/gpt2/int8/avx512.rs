@@ -24,14 +24,21 @@ pub(super) fn available() -> bool {
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 pub(super) unsafe fn panel(job: &PanelJob<'_>, panel: usize) {
     for_each_row_tile!(job.activations.rows, |row, ROWS| {
-        let mut tile = tile::<ROWS>(job, panel, row);
+        // A tile of few rows has few sums to add into: each is split into several chains
+        // (added up once per block) so that consecutive `vpdpbusd` do not wait on each other.
+        const CHAINS: usize = 4 / ROWS;
+        let mut tile = tile::<ROWS, CHAINS>(job, panel, row);
         job.store(&mut tile, row, panel);
     });
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-fn tile<const ROWS: usize>(job: &PanelJob<'_>, panel: usize, row: usize) -> [[f32; PANEL]; ROWS] {
+fn tile<const ROWS: usize, const CHAINS: usize>(
+    job: &PanelJob<'_>,
+    panel: usize,
+    row: usize,
+) -> [[f32; PANEL]; ROWS] {
     let (weights, scales) = (
         job.weights.panel_weights(panel),
         job.weights.panel_scales(panel),
@@ -40,9 +47,17 @@ fn tile<const ROWS: usize>(job: &PanelJob<'_>, panel: usize, row: usize) -> [[f3
     let mut sums = [[_mm512_setzero_ps(); 2]; ROWS];
     for block in 0..job.weights.blocks {
         let block_weights = &weights[block * PANEL_BLOCK_BYTES..][..PANEL_BLOCK_BYTES];
-        let mut dots: [[__m512i; 2]; ROWS] = std::array::from_fn(|r| {
-            let offset = _mm512_set1_epi32(acts.offset(row + r, block));
-            [offset, offset]
+        // Chain 0 starts from the offset correction, the others from zero; integer sums, so
+        // the split changes no result.
+        let mut chains: [[[__m512i; 2]; ROWS]; CHAINS] = std::array::from_fn(|chain| {
+            std::array::from_fn(|r| {
+                let start = if chain == 0 {
+                    _mm512_set1_epi32(acts.offset(row + r, block))
+                } else {
+                    _mm512_setzero_si512()
+                };
+                [start, start]
+            })
         });
         for group in 0..GROUPS_PER_BLOCK {
             let bytes = &block_weights[group * PANEL * GROUP..][..PANEL * GROUP];
@@ -53,12 +68,19 @@ fn tile<const ROWS: usize>(job: &PanelJob<'_>, panel: usize, row: usize) -> [[f3
                     _mm512_loadu_si512(bytes.as_ptr().add(64).cast()),
                 )
             };
-            for (r, dot) in dots.iter_mut().enumerate() {
+            for (r, dot) in chains[group % CHAINS].iter_mut().enumerate() {
                 let a = _mm512_set1_epi32(acts.group_lane(row + r, block, group));
                 dot[0] = _mm512_dpbusd_epi32(dot[0], low, a);
                 dot[1] = _mm512_dpbusd_epi32(dot[1], high, a);
             }
         }
+        let dots: [[__m512i; 2]; ROWS] = std::array::from_fn(|r| {
+            std::array::from_fn(|half| {
+                chains[1..].iter().fold(chains[0][r][half], |sum, chain| {
+                    _mm512_add_epi32(sum, chain[r][half])
+                })
+            })
+        });
         add_scaled_block(
             &scales[block * PANEL..][..PANEL],
             acts,

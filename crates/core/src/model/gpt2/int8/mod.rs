@@ -491,8 +491,16 @@ mod tests {
 
     #[test]
     fn every_kernel_gives_the_exact_integer_products() {
-        for (rows, outputs, blocks) in [(1, 1, 1), (3, 31, 2), (8, 33, 3), (33, 100, 1), (5, 64, 4)]
-        {
+        // Row counts that leave tiles of every height (1 to 4 rows) after the whole tiles.
+        for (rows, outputs, blocks) in [
+            (1, 1, 1),
+            (2, 45, 3),
+            (3, 31, 2),
+            (8, 33, 3),
+            (33, 100, 1),
+            (5, 64, 4),
+            (6, 32, 2),
+        ] {
             let depth = blocks * BLOCK;
             let weights = random_values(outputs * depth, 1);
             let matrix = Q8Matrix::pack(&weights, &vec![1.0; outputs * blocks], outputs, blocks);
@@ -527,7 +535,13 @@ mod tests {
 
     #[test]
     fn every_kernel_gives_the_same_bits_as_the_scalar_one() {
-        for (rows, outputs, depth) in [(1, 70, 64), (3, 33, 96), (8, 32, 768), (33, 45, 128)] {
+        for (rows, outputs, depth) in [
+            (1, 70, 64),
+            (2, 40, 192),
+            (3, 33, 96),
+            (8, 32, 768),
+            (33, 45, 128),
+        ] {
             let matrix =
                 Q8Matrix::quantize(&random_floats(outputs * depth, 3), outputs, depth).unwrap();
             let x = random_floats(rows * depth, 4);
