@@ -472,6 +472,13 @@ async fn streaming_sends_tokens_and_frames_then_the_summary() {
     // The summary reuses the streamed frames: they must equal a one-shot decode.
     assert_close(&plain["samples"][0]["velocities"], &sample["velocities"]);
     assert_close(&plain["samples"][0]["path"], &sample["path"]);
+    // The stream's first chunk is timed.
+    let (_, metrics) = server.get("/metrics").await;
+    let count = metrics
+        .lines()
+        .find(|l| l.starts_with("motionglot_time_to_first_chunk_seconds_count"))
+        .unwrap_or_else(|| panic!("no first-chunk histogram in {metrics}"));
+    assert!(count.ends_with(" 1"), "{count}");
 
     let response = client()
         .post(server.url("/v1/human/motion"))

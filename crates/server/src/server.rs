@@ -155,6 +155,11 @@ fn describe_metrics() {
         "Time from submission to the first generated token"
     );
     describe_histogram!(
+        "motionglot_time_to_first_chunk_seconds",
+        Unit::Seconds,
+        "Time from submission to a stream's first chunk of decoded motion"
+    );
+    describe_histogram!(
         "motionglot_inference_duration_seconds",
         Unit::Seconds,
         "Time from admission to the last sample"

@@ -70,6 +70,8 @@ struct Running {
     options: FinishOptions,
     admitted: Instant,
     first_token: Option<Instant>,
+    /// When a stream of it sent its first chunk of motion.
+    first_chunk: Option<Instant>,
     streams: Vec<Option<SampleStream>>,
     /// Failed and already told so; leaves the batch at the next retirement.
     failed: bool,
@@ -362,6 +364,7 @@ impl Worker {
             options,
             admitted: now,
             first_token: None,
+            first_chunk: None,
             streams,
             failed: false,
             usage_of_all_candidates: None,
@@ -584,7 +587,15 @@ impl Worker {
                 continue;
             };
             match frames.and_then(|frames| stream.release(&self.bundle, due, frames)) {
-                Ok(Some(chunk)) => r.queued.sink.chunk(sample, chunk),
+                Ok(Some(chunk)) => {
+                    if r.first_chunk.is_none() {
+                        let now = Instant::now();
+                        r.first_chunk = Some(now);
+                        metrics::histogram!("motionglot_time_to_first_chunk_seconds")
+                            .record(now.duration_since(r.queued.submitted).as_secs_f64());
+                    }
+                    r.queued.sink.chunk(sample, chunk)
+                }
                 Ok(None) => {}
                 Err(e) => {
                     let task = r.sequences[sample].task;
