@@ -63,6 +63,9 @@ pub struct LoadArgs {
     /// The in-process server's `serve --stream-start-priority`.
     #[arg(long, default_value_t = DEFAULT_STREAM_START_PRIORITY)]
     stream_start_priority: f32,
+    /// The in-process server's `serve --max-step-samples`.
+    #[arg(long)]
+    max_step_samples: Option<usize>,
     /// Give up on a level after this many seconds.
     #[arg(long, default_value_t = 600)]
     level_timeout_s: u64,
@@ -272,6 +275,7 @@ async fn start_server(args: &LoadArgs) -> anyhow::Result<(String, String)> {
         EngineConfig {
             max_queue: 1024,
             stream_start_priority: args.stream_start_priority.max(0.0),
+            max_step_samples: args.max_step_samples,
             ..EngineConfig::default()
         },
     );

@@ -63,10 +63,15 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = 8, env = "MOTIONGLOT_STREAM_DECODE_INTERVAL")]
     stream_decode_interval: usize,
     /// Streams that have not sent their first chunk step ahead of the rest of the batch, for
-    /// up to this multiple of a whole-batch step between two whole-batch steps (3 gives them
+    /// up to this multiple of a batch step between two batch steps (3 gives them
     /// at most three quarters of the model's time; 0 turns the priority off).
     #[arg(long, default_value_t = DEFAULT_STREAM_START_PRIORITY, env = "MOTIONGLOT_STREAM_START_PRIORITY")]
     stream_start_priority: f32,
+    /// Most samples stepped in one forward call; a larger batch steps in turns, the requests
+    /// stepped longest ago first (0: the whole batch in every step). Default: 4 per thread for
+    /// a model whose int8 weights fit the caches (the shipped one in q8_0), else 0.
+    #[arg(long, env = "MOTIONGLOT_MAX_STEP_SAMPLES")]
+    max_step_samples: Option<usize>,
     /// Precision of the GPT's dense-layer weights: q8_0 reads a quarter of f32's bytes per step;
     /// f32 is the reference.
     #[arg(long, value_enum, default_value = super::SERVING_DTYPE, env = "MOTIONGLOT_DTYPE")]
@@ -157,6 +162,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         max_request_time: Duration::from_millis(args.request_timeout_ms),
         stream_decode_interval: args.stream_decode_interval.max(1),
         stream_start_priority: args.stream_start_priority.max(0.0),
+        max_step_samples: args.max_step_samples,
     };
     let grpc_addr = match args.grpc_addr.as_str() {
         "off" => None,

@@ -43,11 +43,16 @@ pub struct EngineConfig {
     /// [`super::stream::SampleStream`]).
     pub stream_decode_interval: usize,
     /// Streams that have not sent their first chunk step on their own, ahead of the rest of
-    /// the batch, for up to this multiple of the whole batch's last step time between two
-    /// whole-batch steps (3.0: they may take three quarters of the model's time; 0 turns it
-    /// off). A first chunk needs every code its frames depend on (the decoder's reach, ~10-22
+    /// the batch, for up to this multiple of the batch's last step time between two batch
+    /// steps (a step of the batch's turn when it steps in turns; 3.0: they may take three
+    /// quarters of the model's time; 0 turns it off). A first chunk needs every code its frames depend on (the decoder's reach, ~10-22
     /// codes), so in a large batch it would otherwise wait that many large steps.
     pub stream_start_priority: f32,
+    /// Most samples stepped in one forward call (0: the whole batch; None: the model's
+    /// [`crate::model::gpt2::Gpt2::preferred_step_sequences`]). A larger batch takes turns,
+    /// the requests stepped longest ago first, so that every step is short and new requests
+    /// join sooner (see the README).
+    pub max_step_samples: Option<usize>,
 }
 
 impl Default for EngineConfig {
@@ -60,6 +65,7 @@ impl Default for EngineConfig {
             max_request_time: Duration::from_secs(120),
             stream_decode_interval: 8,
             stream_start_priority: DEFAULT_STREAM_START_PRIORITY,
+            max_step_samples: None,
         }
     }
 }

@@ -75,6 +75,8 @@ struct Running {
     streams: Vec<Option<SampleStream>>,
     /// Failed and already told so; leaves the batch at the next retirement.
     failed: bool,
+    /// The turn (see [`Turns`]) in which it last stepped with the batch.
+    last_turn: u64,
     /// Set once a best-of ranking dropped candidates: the tokens all of them took, which the
     /// request's usage reports.
     usage_of_all_candidates: Option<TokenUsage>,
@@ -131,11 +133,12 @@ impl Running {
 }
 
 /// The model time given to streams before their first chunk (stepped without the rest of the
-/// batch) since the whole batch last stepped, and how long that step took.
+/// batch) since the batch (or its turn, see [`Turns`]) last stepped, and how long that step
+/// took.
 #[derive(Debug, Default)]
 struct StartLane {
-    since_whole_step: Duration,
-    whole_step: Duration,
+    since_batch_step: Duration,
+    batch_step: Duration,
 }
 
 impl StartLane {
@@ -146,16 +149,71 @@ impl StartLane {
             && starting > 0
             && starting < live
             // In f64 seconds: an infinite priority (no cap) must not overflow a Duration.
-            && self.since_whole_step.as_secs_f64() < self.whole_step.as_secs_f64() * f64::from(priority)
+            && self.since_batch_step.as_secs_f64() < self.batch_step.as_secs_f64() * f64::from(priority)
     }
 
     fn record(&mut self, starters_only: bool, took: Duration) {
         if starters_only {
-            self.since_whole_step += took;
+            self.since_batch_step += took;
         } else {
-            self.since_whole_step = Duration::ZERO;
-            self.whole_step = took;
+            self.since_batch_step = Duration::ZERO;
+            self.batch_step = took;
         }
+    }
+}
+
+/// Steps of a batch larger than [`EngineConfig::max_step_samples`] in turns: each step takes
+/// the requests that stepped longest ago, as many as fit.
+#[derive(Debug, Default)]
+struct Turns {
+    last: u64,
+}
+
+/// What [`Turns`] needs of a request.
+trait TakesTurns {
+    /// Samples that still step.
+    fn live_samples(&self) -> usize;
+    /// The turn in which it last stepped (0: never).
+    fn last_turn(&self) -> u64;
+    fn set_last_turn(&mut self, turn: u64);
+}
+
+impl TakesTurns for &mut Running {
+    fn live_samples(&self) -> usize {
+        self.sequences.iter().filter(|s| !s.is_finished()).count()
+    }
+
+    fn last_turn(&self) -> u64 {
+        self.last_turn
+    }
+
+    fn set_last_turn(&mut self, turn: u64) {
+        self.last_turn = turn;
+    }
+}
+
+impl Turns {
+    /// The requests of the next step among `ready`: those that stepped longest ago, at most
+    /// `max_samples` live samples (0: all of them), and at least one request.
+    fn take<T: TakesTurns>(&mut self, mut ready: Vec<T>, max_samples: usize) -> Vec<T> {
+        if max_samples == 0 {
+            return ready;
+        }
+        // Stable: among requests that last stepped together, the earlier admitted goes first.
+        ready.sort_by_key(T::last_turn);
+        self.last += 1;
+        let mut samples = 0;
+        let mut turn = Vec::new();
+        for mut r in ready {
+            let own = r.live_samples();
+            if !turn.is_empty() && samples + own > max_samples {
+                break;
+            }
+            samples += own;
+            r.set_last_turn(self.last);
+            turn.push(r);
+        }
+        turn
     }
 }
 
@@ -200,6 +258,7 @@ impl Worker {
         let mut waiting: VecDeque<Queued> = VecDeque::new();
         let mut running: Vec<Running> = Vec::new();
         let mut lane = StartLane::default();
+        let mut turns = Turns::default();
         loop {
             if running.is_empty() && waiting.is_empty() {
                 match self.receiver.recv_timeout(Duration::from_millis(200)) {
@@ -212,7 +271,13 @@ impl Worker {
                 waiting.push_back(q);
             }
             let iteration = catch_unwind(AssertUnwindSafe(|| {
-                self.iterate(&mut stepper, &mut waiting, &mut running, &mut lane)
+                self.iterate(
+                    &mut stepper,
+                    &mut waiting,
+                    &mut running,
+                    &mut lane,
+                    &mut turns,
+                )
             }));
             if iteration.is_err() {
                 tracing::error!("the model thread cannot go on; failing every request");
@@ -229,6 +294,7 @@ impl Worker {
         waiting: &mut VecDeque<Queued>,
         running: &mut Vec<Running>,
         lane: &mut StartLane,
+        turns: &mut Turns,
     ) {
         self.admit(waiting, running);
         fault::trip(Phase::Loop, running.iter().map(Running::seed));
@@ -240,17 +306,28 @@ impl Worker {
         let live = running.iter().filter(|r| !r.failed).count();
         let count = starting.iter().filter(|&&s| s).count();
         let starters_only = lane.is_due(self.config.stream_start_priority, count, live);
-        let batch: Vec<&mut Running> = running
+        let ready: Vec<&mut Running> = running
             .iter_mut()
             .zip(&starting)
             .filter(|(r, &starting)| !r.failed && (!starters_only || starting))
             .map(|(r, _)| r)
             .collect();
+        let batch = if starters_only {
+            ready
+        } else {
+            turns.take(ready, self.max_step_samples())
+        };
         let started = Instant::now();
         self.step(stepper, batch);
         lane.record(starters_only, started.elapsed());
         self.retire(stepper, running);
         self.publish_gauges(waiting, running);
+    }
+
+    fn max_step_samples(&self) -> usize {
+        self.config
+            .max_step_samples
+            .unwrap_or_else(|| self.bundle.gpt.preferred_step_sequences())
     }
 
     /// Tells every request still held, and every one still arriving, that the engine stopped.
@@ -367,6 +444,7 @@ impl Worker {
             first_chunk: None,
             streams,
             failed: false,
+            last_turn: 0,
             usage_of_all_candidates: None,
         }
     }
@@ -787,6 +865,67 @@ fn stats(r: &Running, now: Instant) -> RequestStats {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    struct Request {
+        id: usize,
+        samples: usize,
+        last_turn: u64,
+    }
+
+    impl TakesTurns for &mut Request {
+        fn live_samples(&self) -> usize {
+            self.samples
+        }
+
+        fn last_turn(&self) -> u64 {
+            self.last_turn
+        }
+
+        fn set_last_turn(&mut self, turn: u64) {
+            self.last_turn = turn;
+        }
+    }
+
+    fn turn(turns: &mut Turns, requests: &mut [Request], max_samples: usize) -> Vec<usize> {
+        let ready: Vec<&mut Request> = requests.iter_mut().collect();
+        turns
+            .take(ready, max_samples)
+            .iter()
+            .map(|r| r.id)
+            .collect()
+    }
+
+    #[test]
+    fn a_large_batch_steps_in_turns_that_visit_every_request_once_a_round() {
+        let samples = [1, 1, 2, 1, 1, 3];
+        let mut requests: Vec<Request> = samples
+            .iter()
+            .enumerate()
+            .map(|(id, &samples)| Request {
+                id,
+                samples,
+                last_turn: 0,
+            })
+            .collect();
+        let mut turns = Turns::default();
+        // Up to 3 samples a step: a request of 3 takes a turn alone.
+        assert_eq!(turn(&mut turns, &mut requests, 3), [0, 1]);
+        assert_eq!(turn(&mut turns, &mut requests, 3), [2, 3]);
+        assert_eq!(turn(&mut turns, &mut requests, 3), [4]);
+        assert_eq!(turn(&mut turns, &mut requests, 3), [5]);
+        assert_eq!(turn(&mut turns, &mut requests, 3), [0, 1]);
+        // A request larger than a step still steps, alone.
+        assert_eq!(turn(&mut turns, &mut requests[5..], 2), [5]);
+        // A request that joins goes before those that stepped.
+        requests.push(Request {
+            id: 6,
+            samples: 1,
+            last_turn: 0,
+        });
+        assert_eq!(turn(&mut turns, &mut requests, 3), [6, 2]);
+        // 0: the whole batch every step.
+        assert_eq!(turn(&mut turns, &mut requests, 0).len(), 7);
+    }
 
     #[test]
     fn starting_streams_get_their_share_then_the_whole_batch_steps() {

@@ -357,12 +357,28 @@ impl Gpt2 {
     /// makes both read every weight: it pays while the weights stay in the caches (a small
     /// model), and only on the int8 kernels, which need no candle op (the pool is busy).
     fn parts_for(&self, batch: &[SequenceStep<'_>]) -> usize {
+        if self.splits_batches() {
+            parallel::threads().min(batch.len())
+        } else {
+            1
+        }
+    }
+
+    fn splits_batches(&self) -> bool {
         let int8_bytes: Option<usize> = self.blocks.iter().map(Block::int8_bytes).sum();
-        match int8_bytes {
-            Some(bytes) if bytes <= SPLIT_BATCH_MAX_WEIGHT_BYTES => {
-                parallel::threads().min(batch.len())
-            }
-            _ => 1,
+        int8_bytes.is_some_and(|bytes| bytes <= SPLIT_BATCH_MAX_WEIGHT_BYTES)
+    }
+
+    /// The most sequences worth stepping in one forward call (0: any number). A model whose
+    /// int8 weights stay in the caches gains nothing per token from more than one int8 tile
+    /// (4 sequences) per thread, while each longer step delays whoever
+    /// waits to join; a model that reads its weights from memory every step gains from every
+    /// sequence it adds.
+    pub fn preferred_step_sequences(&self) -> usize {
+        if self.splits_batches() {
+            int8::MAX_TILE_ROWS * parallel::threads()
+        } else {
+            0
         }
     }
 
@@ -644,6 +660,14 @@ mod tests {
                 assert_eq!(hidden(parts), whole, "{parts} parts, {outputs:?}");
             }
         }
+    }
+
+    #[test]
+    fn only_a_model_whose_int8_weights_fit_the_caches_prefers_short_steps() {
+        let Some((model, _)) = tiny() else { return };
+        assert_eq!(model.preferred_step_sequences(), 0);
+        let q8 = model.quantized(GgmlDType::Q8_0).unwrap();
+        assert_eq!(q8.preferred_step_sequences(), 4 * parallel::threads());
     }
 
     #[test]

@@ -31,7 +31,7 @@ const GROUPS_PER_BLOCK: usize = BLOCK / GROUP;
 /// Packed weight bytes of one block of one panel.
 const PANEL_BLOCK_BYTES: usize = BLOCK * PANEL;
 /// Activation rows that share each load of a weight panel.
-const MAX_TILE_ROWS: usize = 4;
+pub(super) const MAX_TILE_ROWS: usize = 4;
 /// Weights are stored offset by 128 as unsigned bytes (VNNI multiplies u8 by i8).
 const WEIGHT_OFFSET: i32 = 128;
 
