@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Trains the shipped default model models/motionglot-tiny from scratch on this machine:
 # synthetic datasets -> robot and human VQ-VAEs (in parallel) -> GPT-2 (4 layers, grown to 8
-# for its last two legs) -> bundle -> the human VQ-VAE's decoder fine-tuned (twice).
+# for its last three legs) -> bundle -> the human VQ-VAE's decoder fine-tuned (twice).
 #
 #   scripts/train-default-model.sh [WORK_DIR]      (default WORK_DIR: target/train-default)
 #
@@ -23,6 +23,7 @@ GPT_LEG4_STEPS=${GPT_LEG4_STEPS:-56000}
 GPT_LEG5_STEPS=${GPT_LEG5_STEPS:-72000}
 GPT_LEG7_STEPS=${GPT_LEG7_STEPS:-12000}
 GPT_LEG8_STEPS=${GPT_LEG8_STEPS:-12000}
+GPT_LEG9_STEPS=${GPT_LEG9_STEPS:-7000}
 VQ_HUMAN_DECODER2_STEPS=${VQ_HUMAN_DECODER2_STEPS:-3000}
 RESUME=${RESUME:-1}
 
@@ -115,7 +116,17 @@ if [[ -f "$WORK/ckpt/gpt8-leg8/train_state.json" ]]; then leg8_start=(--resume);
   --val-per-task 32 --checkpoint-every 250 --seed 8 --task-weight robot=3 \
   --task-weight caption-robot=1.5 --task-weight caption-human=0.5 --distractor-share 0.25 \
   "${leg8_start[@]}" > "$WORK/logs/gpt-leg8.json" 2> "$WORK/logs/gpt-leg8.log"
-"$BIN" train export --checkpoint "$WORK/ckpt/gpt8-leg8" --out "$OUT" --data "$WORK/data-full"
+# Leg 9: on from leg 8's weights, again with a schedule of its own.
+if [[ "$RESUME" != 1 ]]; then rm -rf "$WORK/ckpt/gpt8-leg9"; fi
+leg9_start=(--init-from "$WORK/ckpt/gpt8-leg8")
+if [[ -f "$WORK/ckpt/gpt8-leg9/train_state.json" ]]; then leg9_start=(--resume); fi
+"$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
+  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt8-leg9" --steps "$GPT_LEG9_STEPS" \
+  --batch 16 --lr 1.5e-4 --warmup 200 --text-vocab 1024 --goal-init fixed-grid --val-every 1000 \
+  --val-per-task 32 --checkpoint-every 250 --seed 9 --task-weight robot=3 \
+  --task-weight caption-robot=1.5 --task-weight caption-human=0.5 --distractor-share 0.25 \
+  "${leg9_start[@]}" > "$WORK/logs/gpt-leg9.json" 2> "$WORK/logs/gpt-leg9.log"
+"$BIN" train export --checkpoint "$WORK/ckpt/gpt8-leg9" --out "$OUT" --data "$WORK/data-full"
 
 # The human VQ-VAE's decoder alone, fine-tuned against the heading its decoded motions drift to;
 # the encoder and codebook stay, so every motion keeps its codes and the GPT stays valid.

@@ -174,3 +174,27 @@ mv eval-test.json eval-test-v2.7.json && mv eval-test.md eval-test-v2.7.md
 motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+
+# Leg 9 (2026-12-21, v2.9): the v2.8 bundle's GPT (leg 8's weights) trained 7,000 steps more
+# with a schedule of its own (peak learning rate 1.5e-4 after 200 steps, cosine to 1.5e-5), seed
+# 9, leg 5's data (rebuilt with the same command), draw weights and distractor share. The
+# VQ-VAE directories are the shipped ones (the human encoder and codebook are leg 3's).
+motionglot dataset build --out data-full --size full --seed 2024 --quiet > logs/dataset-full.json
+mkdir -p leg9/init leg9/vq-human leg9/vq-robot
+cp models/motionglot-tiny/{config.json,tokenizer.json,gpt2.safetensors,synonyms.tsv,vqvae_human.safetensors,vqvae_robot.safetensors} leg9/init/
+cp models/motionglot-tiny/vqvae_human.safetensors leg9/vq-human/vqvae.safetensors
+cp models/motionglot-tiny/training/vq-human-decoder2-state.json leg9/vq-human/state.json
+cp models/motionglot-tiny/vqvae_robot.safetensors leg9/vq-robot/vqvae.safetensors
+cp models/motionglot-tiny/training/vq-robot-state.json leg9/vq-robot/state.json
+motionglot train gpt --data data-full --human-vqvae leg9/vq-human --robot-vqvae leg9/vq-robot \
+  --out leg9/gpt --init-from leg9/init --steps 7000 --batch 16 --lr 1.5e-4 --warmup 200 \
+  --text-vocab 1024 --goal-init fixed-grid --val-every 1000 --val-per-task 32 \
+  --checkpoint-every 250 --seed 9 \
+  --task-weight robot=3 --task-weight caption-robot=1.5 --task-weight caption-human=0.5 \
+  --distractor-share 0.25 > logs/gpt.json 2> logs/gpt-steps-leg9-0-7000.log
+motionglot train export --checkpoint leg9/gpt --out leg9/bundle --data data-full
+cp leg9/bundle/gpt2.safetensors models/motionglot-tiny/gpt2.safetensors
+mv eval-test.json eval-test-v2.8.json && mv eval-test.md eval-test-v2.8.md
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
