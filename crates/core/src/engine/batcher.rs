@@ -45,8 +45,9 @@ pub struct EngineConfig {
     /// Streams that have not sent their first chunk step on their own, ahead of the rest of
     /// the batch, for up to this multiple of the batch's last step time between two batch
     /// steps (a step of the batch's turn when it steps in turns; 3.0: they may take three
-    /// quarters of the model's time; 0 turns it off). A first chunk needs every code its frames depend on (the decoder's reach, ~10-22
-    /// codes), so in a large batch it would otherwise wait that many large steps.
+    /// quarters of the model's time; 0 turns it off). A first chunk needs every code its
+    /// frames depend on (the decoder's reach, ~10-22 codes), so in a large batch it would
+    /// otherwise wait that many large steps.
     pub stream_start_priority: f32,
     /// Most samples stepped in one forward call (0: the whole batch; None: the model's
     /// [`crate::model::gpt2::Gpt2::preferred_step_sequences`]). A larger batch takes turns,

@@ -371,9 +371,8 @@ impl Gpt2 {
 
     /// The most sequences worth stepping in one forward call (0: any number). A model whose
     /// int8 weights stay in the caches gains nothing per token from more than one int8 tile
-    /// (4 sequences) per thread, while each longer step delays whoever
-    /// waits to join; a model that reads its weights from memory every step gains from every
-    /// sequence it adds.
+    /// (4 sequences) per thread, while each longer step delays whoever waits to join; a model
+    /// that reads its weights from memory every step gains from every sequence it adds.
     pub fn preferred_step_sequences(&self) -> usize {
         if self.splits_batches() {
             int8::MAX_TILE_ROWS * parallel::threads()

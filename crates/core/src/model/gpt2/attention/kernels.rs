@@ -87,7 +87,8 @@ fn softmax_in_lanes(scores: &mut [f32]) {
     }
 }
 
-/// `e^x` for `x <= 0` within 3 ulp (0 below -87): `x = n ln 2 + r` with `|r| <= ln 2 / 2`,
+/// `e^x` for `-87 <= x <= 0` within 3 ulp (below, `e^-87`, which next to the largest score's
+/// 1 is as good as 0): `x = n ln 2 + r` with `|r| <= ln 2 / 2`,
 /// `e^r` by its Taylor polynomial of degree 7, `2^n` put straight into the exponent bits.
 /// Plain multiplies and adds, so every vector width computes the same bits.
 #[inline(always)]
