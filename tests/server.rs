@@ -525,7 +525,17 @@ fn assert_close(a: &Value, b: &Value) {
 
 #[tokio::test]
 async fn results_do_not_depend_on_batching() {
-    let server = Server::start(&[]);
+    a_request_gets_what_it_gets_alone_in_a_batch(&[]).await;
+}
+
+#[tokio::test]
+async fn results_do_not_depend_on_the_batch_stepping_in_turns() {
+    // Turns of two samples: the batch of 19 samples steps in ten turns a round.
+    a_request_gets_what_it_gets_alone_in_a_batch(&["--max-step-samples", "2"]).await;
+}
+
+async fn a_request_gets_what_it_gets_alone_in_a_batch(args: &[&str]) {
+    let server = Server::start(args);
     let body = |seed: u64| json!({"text": "walk backward slowly", "options": {"seed": seed, "max_tokens": 30}});
     let (_, alone) = server.post("/v1/robot/motion", body(5)).await;
     let mut others = Vec::new();
