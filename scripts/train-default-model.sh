@@ -91,41 +91,30 @@ full_set_leg "$GPT_LEG3_STEPS" gpt-leg3
 full_set_leg "$GPT_LEG4_STEPS" gpt-leg4
 # Leg 5: a quarter of the text-to-motion prompts also given with distractor nouns inserted.
 full_set_leg "$GPT_LEG5_STEPS" gpt-leg5 --distractor-share 0.25
+# Legs 7 to 9 train the 8-layer GPT on from the weights in FROM, each with a schedule of its own
+# (fresh AdamW moments): deep_leg FROM OUT_DIR STEPS LR WARMUP SEED LOG_NAME.
+deep_leg() {
+  local from=$1 out=$2 steps=$3 lr=$4 warmup=$5 seed=$6 log=$7
+  if [[ "$RESUME" != 1 ]]; then rm -rf "$out"; fi
+  local start=(--init-from "$from")
+  if [[ -f "$out/train_state.json" ]]; then start=(--resume); fi
+  "$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
+    --robot-vqvae "$WORK/ckpt/vq-robot" --out "$out" --steps "$steps" --batch 16 --lr "$lr" \
+    --warmup "$warmup" --text-vocab 1024 --goal-init fixed-grid --val-every 1000 \
+    --val-per-task 32 --checkpoint-every 250 --seed "$seed" --task-weight robot=3 \
+    --task-weight caption-robot=1.5 --task-weight caption-human=0.5 --distractor-share 0.25 \
+    "${start[@]}" > "$WORK/logs/$log.json" 2> "$WORK/logs/$log.log"
+}
 # Leg 7: the 4-layer GPT grown to 8 layers (each layer followed by a copy of itself with zero
-# output projections, so it starts as the same model), trained on with a schedule of its own.
-if [[ "$RESUME" != 1 ]]; then rm -rf "$WORK/ckpt/gpt-grown" "$WORK/ckpt/gpt8"; fi
+# output projections, so it starts as the same model), then trained on.
+if [[ "$RESUME" != 1 ]]; then rm -rf "$WORK/ckpt/gpt-grown"; fi
 if [[ ! -f "$WORK/ckpt/gpt-grown/gpt2.safetensors" ]]; then
   "$BIN" train grow --checkpoint "$WORK/ckpt/gpt" --out "$WORK/ckpt/gpt-grown" --n-layer 8 \
     > "$WORK/logs/grow.json"
 fi
-leg7_start=(--init-from "$WORK/ckpt/gpt-grown")
-if [[ -f "$WORK/ckpt/gpt8/train_state.json" ]]; then leg7_start=(--resume); fi
-"$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
-  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt8" --steps "$GPT_LEG7_STEPS" \
-  --batch 16 --lr 3e-4 --warmup 300 --text-vocab 1024 --goal-init fixed-grid --val-every 1000 \
-  --val-per-task 32 --checkpoint-every 250 --seed 7 --task-weight robot=3 \
-  --task-weight caption-robot=1.5 --task-weight caption-human=0.5 --distractor-share 0.25 \
-  "${leg7_start[@]}" > "$WORK/logs/gpt-leg7.json" 2> "$WORK/logs/gpt-leg7.log"
-# Leg 8: the 8-layer GPT trained on from leg 7's weights, with a schedule of its own.
-if [[ "$RESUME" != 1 ]]; then rm -rf "$WORK/ckpt/gpt8-leg8"; fi
-leg8_start=(--init-from "$WORK/ckpt/gpt8")
-if [[ -f "$WORK/ckpt/gpt8-leg8/train_state.json" ]]; then leg8_start=(--resume); fi
-"$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
-  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt8-leg8" --steps "$GPT_LEG8_STEPS" \
-  --batch 16 --lr 2e-4 --warmup 300 --text-vocab 1024 --goal-init fixed-grid --val-every 1000 \
-  --val-per-task 32 --checkpoint-every 250 --seed 8 --task-weight robot=3 \
-  --task-weight caption-robot=1.5 --task-weight caption-human=0.5 --distractor-share 0.25 \
-  "${leg8_start[@]}" > "$WORK/logs/gpt-leg8.json" 2> "$WORK/logs/gpt-leg8.log"
-# Leg 9: on from leg 8's weights, again with a schedule of its own.
-if [[ "$RESUME" != 1 ]]; then rm -rf "$WORK/ckpt/gpt8-leg9"; fi
-leg9_start=(--init-from "$WORK/ckpt/gpt8-leg8")
-if [[ -f "$WORK/ckpt/gpt8-leg9/train_state.json" ]]; then leg9_start=(--resume); fi
-"$BIN" train gpt --data "$WORK/data-full" --human-vqvae "$WORK/ckpt/vq-human" \
-  --robot-vqvae "$WORK/ckpt/vq-robot" --out "$WORK/ckpt/gpt8-leg9" --steps "$GPT_LEG9_STEPS" \
-  --batch 16 --lr 1.5e-4 --warmup 200 --text-vocab 1024 --goal-init fixed-grid --val-every 1000 \
-  --val-per-task 32 --checkpoint-every 250 --seed 9 --task-weight robot=3 \
-  --task-weight caption-robot=1.5 --task-weight caption-human=0.5 --distractor-share 0.25 \
-  "${leg9_start[@]}" > "$WORK/logs/gpt-leg9.json" 2> "$WORK/logs/gpt-leg9.log"
+deep_leg "$WORK/ckpt/gpt-grown" "$WORK/ckpt/gpt8" "$GPT_LEG7_STEPS" 3e-4 300 7 gpt-leg7
+deep_leg "$WORK/ckpt/gpt8" "$WORK/ckpt/gpt8-leg8" "$GPT_LEG8_STEPS" 2e-4 300 8 gpt-leg8
+deep_leg "$WORK/ckpt/gpt8-leg8" "$WORK/ckpt/gpt8-leg9" "$GPT_LEG9_STEPS" 1.5e-4 200 9 gpt-leg9
 "$BIN" train export --checkpoint "$WORK/ckpt/gpt8-leg9" --out "$OUT" --data "$WORK/data-full"
 
 # The human VQ-VAE's decoder alone, fine-tuned against the heading its decoded motions drift to;
