@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Trains the shipped default model models/motionglot-tiny from scratch on this machine:
 # synthetic datasets -> robot and human VQ-VAEs (in parallel) -> GPT-2 (4 layers, grown to 8
-# for its last three legs) -> bundle -> the human VQ-VAE's decoder fine-tuned (twice).
+# for its last three legs) -> bundle -> the human VQ-VAE's decoder fine-tuned (three times).
 #
 #   scripts/train-default-model.sh [WORK_DIR]      (default WORK_DIR: target/train-default)
 #
@@ -25,6 +25,7 @@ GPT_LEG7_STEPS=${GPT_LEG7_STEPS:-12000}
 GPT_LEG8_STEPS=${GPT_LEG8_STEPS:-12000}
 GPT_LEG9_STEPS=${GPT_LEG9_STEPS:-7000}
 VQ_HUMAN_DECODER2_STEPS=${VQ_HUMAN_DECODER2_STEPS:-3000}
+VQ_HUMAN_DECODER3_STEPS=${VQ_HUMAN_DECODER3_STEPS:-1500}
 RESUME=${RESUME:-1}
 
 resume_flag=()
@@ -132,5 +133,12 @@ deep_leg "$WORK/ckpt/gpt8-leg8" "$WORK/ckpt/gpt8-leg9" "$GPT_LEG9_STEPS" 1.5e-4 
   --steps "$VQ_HUMAN_DECODER2_STEPS" --batch 32 --lr 2e-4 --warmup 50 --val-every 1000 \
   --checkpoint-every 500 --log-every 250 --seed 7 \
   > "$WORK/logs/vq-human-decoder2.json" 2> "$WORK/logs/vq-human-decoder2.log"
-cp "$WORK/ckpt/vq-human-decoder2/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
+# And 1,500 steps more at a lower learning rate.
+"$BIN" train vqvae --embodiment human --width 64 --nb-code 256 --data "$WORK/data" \
+  --init-from "$WORK/ckpt/vq-human-decoder2" --decoder-only --heading-weight 0.005 \
+  --root-path-weight 0.005 --arm-weight 2.0 --out "$WORK/ckpt/vq-human-decoder3" \
+  --steps "$VQ_HUMAN_DECODER3_STEPS" --batch 32 --lr 1e-4 --warmup 50 --val-every 1500 \
+  --checkpoint-every 500 --log-every 250 --seed 8 \
+  > "$WORK/logs/vq-human-decoder3.json" 2> "$WORK/logs/vq-human-decoder3.log"
+cp "$WORK/ckpt/vq-human-decoder3/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
 echo "trained in $(( $(date +%s) - start )) s; bundle: $OUT" >&2

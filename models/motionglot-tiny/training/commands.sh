@@ -198,3 +198,26 @@ mv eval-test.json eval-test-v2.8.json && mv eval-test.md eval-test-v2.8.md
 motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+
+# Stage 1d (2026-12-21, v2.10): the v2.8 decoder fine-tuned 1,500 steps more, alone, at a lower
+# learning rate (1e-4 after 50 steps, cosine to 1e-5), the same terms, seed 8; the encoder and
+# codebook are unchanged, so the v2.9 GPT stays as trained. Chosen on the val split (quick
+# eval: the human rows do not depend on the goal and MMod settings).
+mkdir -p ft3/vq-human-base
+cp models/motionglot-tiny/vqvae_human.safetensors ft3/vq-human-base/vqvae.safetensors
+cp models/motionglot-tiny/training/vq-human-decoder2-state.json ft3/vq-human-base/state.json
+motionglot train vqvae --embodiment human --width 64 --nb-code 256 --data data \
+  --init-from ft3/vq-human-base --decoder-only --heading-weight 0.005 --root-path-weight 0.005 \
+  --arm-weight 2.0 --out ft3/lr1e-4 --steps 1500 --batch 32 --lr 1e-4 --warmup 50 \
+  --val-every 1500 --checkpoint-every 500 --log-every 250 --seed 8 \
+  > logs/vq-human-decoder3.json 2> logs/vq-human-decoder3.log
+mkdir -p ft3/bundle
+cp models/motionglot-tiny/{config.json,tokenizer.json,gpt2.safetensors,synonyms.tsv,vqvae_robot.safetensors} ft3/bundle/
+cp ft3/lr1e-4/vqvae.safetensors ft3/bundle/vqvae_human.safetensors
+motionglot eval --bundle models/motionglot-tiny --split val --goal-cells 2 --mmod-samples 0 --out-json eval-val-quick-v2.9.json --out-md eval-val-quick-v2.9.md
+motionglot eval --bundle ft3/bundle --split val --goal-cells 2 --mmod-samples 0 --out-json eval-val-quick-v2.10.json --out-md eval-val-quick-v2.10.md
+cp ft3/lr1e-4/vqvae.safetensors models/motionglot-tiny/vqvae_human.safetensors
+mv eval-test.json eval-test-v2.9.json && mv eval-test.md eval-test-v2.9.md
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
