@@ -118,27 +118,26 @@ deep_leg "$WORK/ckpt/gpt8" "$WORK/ckpt/gpt8-leg8" "$GPT_LEG8_STEPS" 2e-4 300 8 g
 deep_leg "$WORK/ckpt/gpt8-leg8" "$WORK/ckpt/gpt8-leg9" "$GPT_LEG9_STEPS" 1.5e-4 200 9 gpt-leg9
 "$BIN" train export --checkpoint "$WORK/ckpt/gpt8-leg9" --out "$OUT" --data "$WORK/data-full"
 
-# The human VQ-VAE's decoder alone, fine-tuned against the heading its decoded motions drift to;
-# the encoder and codebook stay, so every motion keeps its codes and the GPT stays valid.
-"$BIN" train vqvae --embodiment human --width 64 --nb-code 256 --data "$WORK/data" \
-  --init-from "$WORK/ckpt/vq-human" --decoder-only --heading-weight 0.005 --arm-weight 2.0 \
-  --out "$WORK/ckpt/vq-human-decoder" --steps 300 --batch 32 --lr 2e-4 --warmup 20 \
-  --val-every 300 --checkpoint-every 300 --log-every 100 --seed 7 \
-  > "$WORK/logs/vq-human-decoder.json" 2> "$WORK/logs/vq-human-decoder.log"
-# Then 3,000 steps more of the decoder alone with a term on the path the decoded root drifts
-# from as well (the running sum of its ground-plane velocity error).
-"$BIN" train vqvae --embodiment human --width 64 --nb-code 256 --data "$WORK/data" \
-  --init-from "$WORK/ckpt/vq-human-decoder" --decoder-only --heading-weight 0.005 \
-  --root-path-weight 0.005 --arm-weight 2.0 --out "$WORK/ckpt/vq-human-decoder2" \
-  --steps "$VQ_HUMAN_DECODER2_STEPS" --batch 32 --lr 2e-4 --warmup 50 --val-every 1000 \
-  --checkpoint-every 500 --log-every 250 --seed 7 \
-  > "$WORK/logs/vq-human-decoder2.json" 2> "$WORK/logs/vq-human-decoder2.log"
-# And 1,500 steps more at a lower learning rate.
-"$BIN" train vqvae --embodiment human --width 64 --nb-code 256 --data "$WORK/data" \
-  --init-from "$WORK/ckpt/vq-human-decoder2" --decoder-only --heading-weight 0.005 \
-  --root-path-weight 0.005 --arm-weight 2.0 --out "$WORK/ckpt/vq-human-decoder3" \
-  --steps "$VQ_HUMAN_DECODER3_STEPS" --batch 32 --lr 1e-4 --warmup 50 --val-every 1500 \
-  --checkpoint-every 500 --log-every 250 --seed 8 \
-  > "$WORK/logs/vq-human-decoder3.json" 2> "$WORK/logs/vq-human-decoder3.log"
+# The human VQ-VAE's decoder alone, fine-tuned from checkpoint FROM into NAME (the encoder and
+# codebook stay, so every motion keeps its codes and the GPT stays valid), always with the term
+# on the heading its decoded motions drift to: decoder_fine_tune FROM NAME [more options].
+decoder_fine_tune() {
+  local from=$1 name=$2
+  shift 2
+  "$BIN" train vqvae --embodiment human --width 64 --nb-code 256 --data "$WORK/data" \
+    --init-from "$WORK/ckpt/$from" --decoder-only --heading-weight 0.005 --arm-weight 2.0 \
+    --batch 32 --out "$WORK/ckpt/$name" "$@" \
+    > "$WORK/logs/$name.json" 2> "$WORK/logs/$name.log"
+}
+decoder_fine_tune vq-human vq-human-decoder --steps 300 --lr 2e-4 --warmup 20 --val-every 300 \
+  --checkpoint-every 300 --log-every 100 --seed 7
+# Then 3,000 steps more with a term on the path the decoded root drifts from as well (the
+# running sum of its ground-plane velocity error), and 1,500 more at a lower learning rate.
+decoder_fine_tune vq-human-decoder vq-human-decoder2 --root-path-weight 0.005 \
+  --steps "$VQ_HUMAN_DECODER2_STEPS" --lr 2e-4 --warmup 50 --val-every 1000 \
+  --checkpoint-every 500 --log-every 250 --seed 7
+decoder_fine_tune vq-human-decoder2 vq-human-decoder3 --root-path-weight 0.005 \
+  --steps "$VQ_HUMAN_DECODER3_STEPS" --lr 1e-4 --warmup 50 --val-every 1500 \
+  --checkpoint-every 500 --log-every 250 --seed 8
 cp "$WORK/ckpt/vq-human-decoder3/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
 echo "trained in $(( $(date +%s) - start )) s; bundle: $OUT" >&2
