@@ -665,6 +665,15 @@ components:
             `max_samples` / `n`, see `stats.best_of`; usage counts every candidate). Default 1.
           maximum: 32
           minimum: 1
+        split_clauses:
+          type:
+          - boolean
+          - 'null'
+          description: |-
+            Text-to-robot and text-to-human requests: a text that chains clauses with sequence
+            words ("walk forward, then turn left", "..., after that ...", "... before ...") is
+            answered clause by clause, each from its own prompt, and the motions joined into one
+            (see `stats.clauses`). Default: the model's `split_clauses` (GET /v1/models).
       additionalProperties: false
     GoalGridInfo:
       type: object
@@ -1084,6 +1093,7 @@ components:
       - goal_grid
       - gpt
       - synonyms
+      - split_clauses
       properties:
         name:
           type: string
@@ -1122,6 +1132,11 @@ components:
             synonym it read (the bundle's `synonyms.tsv`; responses list the replacements in
             `stats.replaced_words`).
           minimum: 0
+        split_clauses:
+          type: boolean
+          description: |-
+            Text-to-robot and text-to-human texts that chain clauses are answered clause by clause
+            unless a request's `options.split_clauses` says otherwise.
     Pose2:
       type: object
       description: |-
@@ -1160,6 +1175,7 @@ components:
       - prompt_truncated
       - replaced_words
       - best_of
+      - clauses
       - generated_tokens
       - queue_ms
       - inference_ms
@@ -1186,6 +1202,13 @@ components:
             Candidates drawn per returned sample (`options.best_of`, held to 32 / `n` and to the
             server's batch); the token counts include every candidate.
           minimum: 1
+        clauses:
+          type: array
+          items:
+            type: string
+          description: |-
+            The clauses a text-to-robot or text-to-human text was answered as, one after the other,
+            each as the model read it (`options.split_clauses`); empty when it was read whole.
         generated_tokens:
           type: integer
           minimum: 0

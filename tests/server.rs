@@ -279,6 +279,16 @@ async fn invalid_requests_get_clear_errors() {
             "text-to-robot and text-to-human",
         ),
         (
+            "/v1/human/answer",
+            json!({"question": "what now?", "options": {"split_clauses": true}}),
+            "split_clauses applies to",
+        ),
+        (
+            "/v1/robot/caption",
+            json!({"tokens": [1, 2], "options": {"split_clauses": false}}),
+            "split_clauses applies to",
+        ),
+        (
             "/v1/robot/motion",
             json!({"text": "go", "options": {"sampling": {"temperature": 0}}}),
             "temperature",
@@ -707,6 +717,75 @@ async fn words_the_model_never_read_are_read_as_their_synonyms() {
         .await;
     assert_eq!(status, 200, "{human}");
     assert_eq!(human["stats"]["replaced_words"][0]["read_as"], "backward");
+}
+
+#[tokio::test]
+async fn chains_of_clauses_are_answered_clause_by_clause_as_alone() {
+    let server = Server::start(&[]);
+    let (_, models) = server.get("/v1/models").await;
+    let models: Value = serde_json::from_str(&models).unwrap();
+    assert_eq!(
+        models["split_clauses"], false,
+        "the test bundle does not say"
+    );
+    let text = "walk forward slowly, then turn left and then stop";
+    let body = |split: bool| json!({"text": text, "options": {"seed": 9, "max_tokens": 40, "split_clauses": split}});
+    let (status, alone) = server.post("/v1/robot/motion", body(true)).await;
+    assert_eq!(status, 200, "{alone}");
+    assert_eq!(
+        alone["stats"]["clauses"],
+        json!(["walk forward slowly", "turn left", "stop"])
+    );
+    let (_, whole) = server.post("/v1/robot/motion", body(false)).await;
+    assert_eq!(whole["stats"]["clauses"], json!([]));
+    let mut others = Vec::new();
+    for seed in 0..6u64 {
+        let url = server.url("/v1/robot/motion");
+        let other = json!({"text": "spin, then walk back", "options": {"seed": seed, "n": 2, "split_clauses": true}});
+        others.push(tokio::spawn(async move {
+            client()
+                .post(url)
+                .json(&other)
+                .send()
+                .await
+                .unwrap()
+                .status()
+                .as_u16()
+        }));
+    }
+    let (_, batched) = server.post("/v1/robot/motion", body(true)).await;
+    for o in others {
+        assert_eq!(o.await.unwrap(), 200);
+    }
+    assert_eq!(sample_tokens(&alone), sample_tokens(&batched));
+    assert_eq!(
+        alone["samples"][0]["velocities"],
+        batched["samples"][0]["velocities"]
+    );
+    // Streamed, the same answer, and the summary says how it was read.
+    let mut streamed = body(true);
+    streamed["stream"] = json!(true);
+    let response = client()
+        .post(server.url("/v1/robot/motion"))
+        .json(&streamed)
+        .send()
+        .await
+        .unwrap();
+    let events = read_sse(response).await;
+    let (_, summary) = events.last().unwrap();
+    assert_eq!(summary["stats"]["clauses"], alone["stats"]["clauses"]);
+    assert_eq!(sample_tokens(summary), sample_tokens(&alone));
+    let (status, human) = server
+        .post(
+            "/v1/human/motion",
+            json!({"text": "a person jumps, then sits down.", "options": {"split_clauses": true}}),
+        )
+        .await;
+    assert_eq!(status, 200, "{human}");
+    assert_eq!(
+        human["stats"]["clauses"],
+        json!(["a person jumps.", "a person sits down."])
+    );
 }
 
 #[tokio::test]

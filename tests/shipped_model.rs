@@ -239,6 +239,32 @@ fn words_around_a_command_leave_it_alone() {
     );
 }
 
+#[test]
+fn a_chain_of_commands_is_answered_clause_by_clause() {
+    // The bundle answers chained clauses one by one (config.json `split_clauses`): each of the
+    // three steps ends where it should, amounts within a third.
+    let text = "walk forward one meter, then sidestep left one meter, then turn right 90 degrees";
+    let out = generate(&["--task", "robot", "--text", text, "--seed", "43", "-n", "8"]);
+    assert_eq!(
+        out["clauses"],
+        serde_json::json!([
+            "walk forward one meter",
+            "sidestep left one meter",
+            "turn right 90 degrees"
+        ])
+    );
+    let n = passing(&out["samples"], |s| {
+        let pose = |k: &str| s["end_pose"][k].as_f64().unwrap();
+        (0.67..=1.33).contains(&pose("x"))
+            && (0.67..=1.33).contains(&pose("y"))
+            && (-2.09..=-1.05).contains(&pose("heading"))
+    });
+    assert!(
+        n >= 7,
+        "{n} of 8 samples ended 1 m ahead, 1 m left, turned 90 degrees right"
+    );
+}
+
 /// `generate` without the bundle's synonyms.tsv.
 fn robot_samples_as_written(text: &str, seed: &str) -> Value {
     let args = [

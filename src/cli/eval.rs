@@ -28,6 +28,10 @@ pub struct EvalArgs {
     /// Read text prompts as written, without the bundle's synonyms.tsv: the model alone.
     #[arg(long)]
     no_synonyms: bool,
+    /// How text-to-robot and text-to-human texts that chain clauses are answered: as the
+    /// bundle's `split_clauses` says, clause by clause, or whole.
+    #[arg(long, value_enum, default_value = "bundle")]
+    clauses: Clauses,
     /// test (held-out combinations and phrasings) or val (in-distribution).
     #[arg(long, default_value = "test")]
     split: String,
@@ -100,6 +104,13 @@ pub struct EvalArgs {
     quiet: bool,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Clauses {
+    Bundle,
+    Split,
+    Whole,
+}
+
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let stdout = std::io::stdout();
     execute(args, &mut stdout.lock())
@@ -136,6 +147,11 @@ fn execute(args: EvalArgs, out: &mut impl Write) -> anyhow::Result<()> {
         ModelBundle::load_with_weights(&args.bundle, &Device::Cpu, args.dtype.weights())?;
     if args.no_synonyms {
         bundle.synonyms = Synonyms::default();
+    }
+    match args.clauses {
+        Clauses::Bundle => {}
+        Clauses::Split => bundle.config.motion.split_clauses = true,
+        Clauses::Whole => bundle.config.motion.split_clauses = false,
     }
     let bundle = std::sync::Arc::new(bundle);
     let data = match &args.data {

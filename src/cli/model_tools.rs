@@ -314,6 +314,10 @@ pub struct GenerateArgs {
     /// Read the text as written, without the bundle's synonyms.tsv (the model alone).
     #[arg(long)]
     no_synonyms: bool,
+    /// Text to robot or human motion: answer a text that chains clauses ("walk forward, then
+    /// turn left") clause by clause (true) or whole (false); default: the bundle's choice.
+    #[arg(long)]
+    split_clauses: Option<bool>,
     #[command(flatten)]
     sampling: SamplingArgs,
 }
@@ -333,10 +337,11 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
         max_new_tokens: args.max_new_tokens,
         min_new_tokens: args.min_new_tokens,
         best_of: args.best_of,
+        split_clauses: args.split_clauses,
     };
     let need = |what: &str| anyhow::anyhow!("task {task} needs {what}");
     let text = || args.text.clone().ok_or_else(|| need("--text"));
-    let (samples, replaced_words, best_of) = match task {
+    let (samples, read) = match task {
         Task::Robot => {
             run::<_, wire::RobotSample>(&bundle, TaskRequest::robot(text()?, gait, params), &args)?
         }
@@ -359,34 +364,41 @@ pub fn generate(args: GenerateArgs) -> anyhow::Result<()> {
     print_json(&json!({
         "task": task,
         "seed": seed,
-        "replaced_words": replaced_words,
-        "best_of": best_of,
+        "replaced_words": read.replaced_words,
+        "clauses": read.clauses,
+        "best_of": read.best_of,
         "samples": samples,
     }))
 }
 
-/// Runs a request and converts its samples to the API's JSON form; also gives the words of
-/// the text that were read as synonyms, as `word: read_as` pairs, and the candidates drawn
-/// per sample (best_of as held).
+/// How a request's input was read: words read as synonyms, the clauses a text was answered
+/// as, the candidates drawn per sample (best_of as held).
+struct ReadAs {
+    replaced_words: Vec<wire::ReplacedWord>,
+    clauses: Vec<String>,
+    best_of: usize,
+}
+
+/// Runs a request and converts its samples to the API's JSON form; also gives how its input
+/// was read.
 fn run<T: TaskOutput, W: From<T> + serde::Serialize>(
     bundle: &ModelBundle,
     request: TaskRequest<T>,
     args: &GenerateArgs,
-) -> anyhow::Result<(serde_json::Value, serde_json::Value, usize)> {
+) -> anyhow::Result<(serde_json::Value, ReadAs)> {
     let report = run_generation(bundle, request, args.include_features)?;
-    let replaced: Vec<wire::ReplacedWord> = report
-        .stats
-        .replaced_words
-        .iter()
-        .map(wire::ReplacedWord::from)
-        .collect();
-    let best_of = report.stats.best_of;
+    let stats = report.stats;
+    let read = ReadAs {
+        replaced_words: stats
+            .replaced_words
+            .iter()
+            .map(wire::ReplacedWord::from)
+            .collect(),
+        clauses: stats.clauses,
+        best_of: stats.best_of,
+    };
     let samples: Vec<W> = report.samples.into_iter().map(W::from).collect();
-    Ok((
-        serde_json::to_value(samples)?,
-        serde_json::to_value(replaced)?,
-        best_of,
-    ))
+    Ok((serde_json::to_value(samples)?, read))
 }
 
 fn goal(args: &GenerateArgs) -> anyhow::Result<Goal> {

@@ -32,6 +32,7 @@ pub struct ClientOptions {
     pub top_p: Option<f32>,
     pub greedy: bool,
     pub best_of: Option<usize>,
+    pub split_clauses: Option<bool>,
 }
 
 impl ClientOptions {
@@ -54,6 +55,7 @@ impl ClientOptions {
             max_new_tokens: self.max_tokens,
             min_new_tokens: self.min_tokens,
             best_of: self.best_of.unwrap_or(1),
+            split_clauses: self.split_clauses,
         }
     }
 }

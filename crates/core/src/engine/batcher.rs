@@ -127,6 +127,8 @@ pub struct RequestStats {
     pub replaced_words: Vec<Replacement>,
     /// Candidates drawn per returned sample (every one counted in the token figures).
     pub best_of: usize,
+    /// The clauses a text was answered as, one after the other (empty: read whole).
+    pub clauses: Vec<String>,
     pub generated_tokens: usize,
     pub queue_ms: f64,
     pub inference_ms: f64,

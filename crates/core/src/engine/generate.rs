@@ -77,6 +77,7 @@ pub fn generate<T: TaskOutput>(
             prompt_truncated: checked.prompt_truncated,
             replaced_words: checked.replaced_words.clone(),
             best_of: checked.params.best_of,
+            clauses: checked.clauses.clone(),
             generated_tokens,
             queue_ms: 0.0,
             inference_ms: elapsed,

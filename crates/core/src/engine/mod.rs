@@ -3,6 +3,7 @@
 //! runs continuous batching).
 
 pub mod batcher;
+pub mod clause_plan;
 pub mod fault;
 pub mod generate;
 pub mod goal_plan;

@@ -4,6 +4,7 @@
 
 use std::marker::PhantomData;
 
+use super::clause_plan::{split_clauses, ClausePlan};
 use super::generate::GenerateError;
 use super::goal_plan::GoalPlan;
 use super::output::{CaptionSample, HumanSample, RobotSample};
@@ -80,6 +81,10 @@ pub struct GenerationParams {
     /// to the engine's batch) by drawing fewer candidates, as lengths are held to the task's
     /// limit.
     pub best_of: usize,
+    /// Whether a text-to-robot or text-to-human text that chains clauses ("walk forward, then
+    /// turn left") is answered clause by clause (None: the bundle's `split_clauses`); other
+    /// tasks read their input whole. See [`super::clause_plan`].
+    pub split_clauses: Option<bool>,
 }
 
 impl GenerationParams {
@@ -92,6 +97,7 @@ impl GenerationParams {
             max_new_tokens: None,
             min_new_tokens: None,
             best_of: 1,
+            split_clauses: None,
         }
     }
 }
@@ -183,6 +189,10 @@ pub struct CheckedRequest {
     pub goal_cell: Option<u32>,
     /// A goal request in receding horizon.
     plan: Option<GoalPlan>,
+    /// A text answered clause by clause.
+    clause_plan: Option<ClausePlan>,
+    /// The clauses a text was answered as, in order (empty: read whole).
+    pub clauses: Vec<String>,
     /// The text was cut to fit the prompt budget.
     pub prompt_truncated: bool,
     /// Words of the text the model never read, replaced by the bundle's synonyms.
@@ -210,6 +220,11 @@ impl<T> TaskRequest<T> {
         let mut prompt_truncated = false;
         let mut replaced_words = Vec::new();
         let mut rerank = None;
+        let (mut clause_plan, mut clauses) = (None, Vec::new());
+        let split = matches!(self.task, Task::Robot | Task::Human)
+            && params
+                .split_clauses
+                .unwrap_or(bundle.config.motion.split_clauses);
         let (prompt, prompt_len) = match self.prompt {
             Prompt::Text(text) => {
                 let rewritten = bundle.synonyms.rewrite(&check_text(self.task, &text)?);
@@ -221,6 +236,17 @@ impl<T> TaskRequest<T> {
                     rerank = Some(Rerank::new(bundle, self.task, &text[..read])?);
                 }
                 let len = tokens.len();
+                let chain = match split {
+                    true => plan_clauses(bundle, self.task, self.gait, &text[..read])?,
+                    false => None,
+                };
+                let tokens = match chain {
+                    Some(chain) => {
+                        (clause_plan, clauses) = (Some(chain.plan), chain.clauses);
+                        chain.start.unwrap_or(tokens)
+                    }
+                    None => tokens,
+                };
                 (CheckedPrompt::Tokens(tokens), len)
             }
             Prompt::Goal(goal) => {
@@ -292,6 +318,8 @@ impl<T> TaskRequest<T> {
             prompt,
             goal_cell,
             plan,
+            clause_plan,
+            clauses,
             prompt_truncated,
             replaced_words,
             rerank,
@@ -299,6 +327,42 @@ impl<T> TaskRequest<T> {
         checked.hold_candidates(MAX_SAMPLES);
         Ok(checked)
     }
+}
+
+/// A text-to-motion text answered clause by clause (see [`super::clause_plan`]).
+struct ChainOfClauses {
+    clauses: Vec<String>,
+    plan: ClausePlan,
+    /// The prompt the sequence starts from: the first clause's, or None for the whole text's
+    /// (where the model chooses the gait on it).
+    start: Option<Vec<u32>>,
+}
+
+/// The clauses of a text that chains them; None for a single clause.
+fn plan_clauses(
+    bundle: &ModelBundle,
+    task: Task,
+    gait: Option<Gait>,
+    text: &str,
+) -> Result<Option<ChainOfClauses>, GenerateError> {
+    let clauses = split_clauses(text);
+    if clauses.len() < 2 {
+        return Ok(None);
+    }
+    let prompts = clauses
+        .iter()
+        .map(|clause| {
+            let input = TaskInput::Text(clause.clone());
+            bundle.template.prompt(&bundle.text, task, &input, gait)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let choose_gait = task == Task::Robot && gait.is_none();
+    let start = (!choose_gait).then(|| prompts[0].clone());
+    Ok(Some(ChainOfClauses {
+        clauses,
+        plan: ClausePlan::new(prompts, choose_gait),
+        start,
+    }))
 }
 
 /// The prompt of a text task. A text whose prompt would exceed the bundle's prompt budget is cut
@@ -424,6 +488,7 @@ impl CheckedRequest {
                     self.length,
                 )
                 .with_plan(self.plan.clone())
+                .with_clauses(self.clause_plan.clone())
             })
             .collect();
         Ok((sequences, input_codes))
@@ -496,6 +561,11 @@ fn check_params(
     if params.best_of > 1 && !matches!(task, Task::Robot | Task::Human) {
         return Err(invalid(format!(
             "best_of applies to text-to-robot and text-to-human requests (candidates are ranked by how the model captions them), not to {task}"
+        )));
+    }
+    if params.split_clauses.is_some() && !matches!(task, Task::Robot | Task::Human) {
+        return Err(invalid(format!(
+            "split_clauses applies to text-to-robot and text-to-human requests, not to {task}"
         )));
     }
     // Both lengths are bounds on the answer, so values past the bundle's limit are honoured by
@@ -726,6 +796,71 @@ mod tests {
             "{}",
             tokens.len()
         );
+    }
+
+    #[test]
+    fn a_chain_of_clauses_is_planned_clause_by_clause_when_asked() {
+        let (_dir, mut bundle) = bundle();
+        let text = "walk forward, then turn left";
+        let split = |split_clauses| GenerationParams {
+            split_clauses,
+            ..GenerationParams::seeded(1)
+        };
+        let prompt_of = |task, text: &str, gait| {
+            let input = TaskInput::Text(text.to_owned());
+            bundle
+                .template
+                .prompt(&bundle.text, task, &input, gait)
+                .unwrap()
+        };
+        let tokens = |checked: &CheckedRequest| match &checked.prompt {
+            CheckedPrompt::Tokens(tokens) => tokens.clone(),
+            CheckedPrompt::Encode(_) => panic!("a text prompt is tokenised at once"),
+        };
+        // The model chooses the gait on the whole text, then the clauses take over.
+        let chosen = robot(text, split(Some(true))).check(&bundle).unwrap();
+        assert_eq!(chosen.clauses, ["walk forward", "turn left"]);
+        assert_eq!(tokens(&chosen), prompt_of(Task::Robot, text, None));
+        let plan = chosen.clause_plan.as_ref().unwrap();
+        assert!(plan.choosing_gait(&[0]));
+        // A forced gait, and a human text, start on the first clause.
+        let forced = TaskRequest::robot(text, Some(Gait::Gallop), split(Some(true)))
+            .check(&bundle)
+            .unwrap();
+        let first = prompt_of(Task::Robot, "walk forward", Some(Gait::Gallop));
+        assert_eq!(tokens(&forced), first);
+        let human = TaskRequest::human("a person jumps, then sits", split(Some(true)))
+            .check(&bundle)
+            .unwrap();
+        assert_eq!(human.clauses, ["a person jumps", "a person sits"]);
+        assert_eq!(
+            tokens(&human),
+            prompt_of(Task::Human, "a person jumps", None)
+        );
+        // Whole on request, or when the bundle does not say.
+        let whole = robot(text, split(Some(false))).check(&bundle).unwrap();
+        assert!(whole.clauses.is_empty() && whole.clause_plan.is_none());
+        bundle.config.motion.split_clauses = false;
+        let default = robot(text, split(None)).check(&bundle).unwrap();
+        assert!(default.clauses.is_empty());
+        bundle.config.motion.split_clauses = true;
+        assert_eq!(
+            robot(text, split(None))
+                .check(&bundle)
+                .unwrap()
+                .clauses
+                .len(),
+            2
+        );
+        // A single clause has no plan.
+        let single = robot("walk forward", split(Some(true)))
+            .check(&bundle)
+            .unwrap();
+        assert!(single.clauses.is_empty() && single.clause_plan.is_none());
+        // Other tasks read their input whole, and say so when asked otherwise.
+        let question = TaskRequest::answer("what do you do, then?", split(Some(true)));
+        let err = question.check(&bundle).unwrap_err().to_string();
+        assert!(err.contains("split_clauses applies to"), "{err}");
     }
 
     #[test]

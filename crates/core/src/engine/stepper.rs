@@ -9,6 +9,7 @@ use std::collections::HashMap;
 
 use candle_core::Tensor;
 
+use super::clause_plan::ClausePlan;
 use super::goal_plan::GoalPlan;
 use super::sampling::{Sampler, SamplingParams};
 use crate::model::gpt2::{Gpt2, GptError, HeadRows, KvCache, Outputs, SequenceStep};
@@ -45,6 +46,8 @@ pub struct Sequence {
     pub finish: Option<FinishReason>,
     /// Goal samples reached in receding horizon (see [`super::goal_plan`]).
     pub plan: Option<GoalPlan>,
+    /// Texts answered clause by clause (see [`super::clause_plan`]).
+    clauses: Option<ClausePlan>,
 }
 
 /// Where a sequence stood before a step, to undo a step that failed part-way.
@@ -93,12 +96,40 @@ impl Sequence {
             length,
             finish: None,
             plan: None,
+            clauses: None,
         }
     }
 
     pub fn with_plan(mut self, plan: Option<GoalPlan>) -> Self {
         self.plan = plan;
         self
+    }
+
+    pub fn with_clauses(mut self, clauses: Option<ClausePlan>) -> Self {
+        self.clauses = clauses;
+        self
+    }
+
+    /// After a token was recorded: where it chose the gait on the whole text, or ended a
+    /// clause with more to come, restarts from the next clause's prompt (an ended clause's end
+    /// token is dropped, and the answer goes on). Returns whether the token stays in the answer.
+    fn follow_clauses(&mut self, end_token: u32) -> bool {
+        let Some(plan) = self.clauses.as_mut() else {
+            return true;
+        };
+        let ended_clause = self.finish == Some(FinishReason::EndToken)
+            && self.generated.last() == Some(&end_token)
+            && plan.has_next();
+        if ended_clause {
+            self.generated.pop();
+            self.finish = None;
+        } else if !plan.choosing_gait(&self.generated) {
+            return true;
+        }
+        if let Some(prompt) = plan.next_prompt(&self.generated) {
+            self.restart(prompt);
+        }
+        !ended_clause
     }
 
     /// Starts the model over from `prompt`; the answer so far stays (the next step prefills
@@ -124,7 +155,11 @@ impl Sequence {
         let gait_first = self.task == Task::Robot && self.forced_gait.is_none();
         let phase = template.phase(self.task, !gait_first, &self.generated);
         let content = self.generated.len() - usize::from(gait_first && !self.generated.is_empty());
-        if phase == Phase::Rest && content < self.length.min {
+        let clause_is_empty = self
+            .clauses
+            .as_ref()
+            .is_some_and(|c| c.clause_start == self.generated.len());
+        if phase == Phase::Rest && (content < self.length.min || clause_is_empty) {
             Phase::First
         } else {
             phase
@@ -139,9 +174,10 @@ impl Sequence {
         self.prompt.len()
     }
 
-    /// The most positions this sequence can occupy: its prompt and its answer limit.
+    /// The most positions this sequence can occupy: its longest prompt and its answer limit.
     pub fn token_budget(&self) -> usize {
-        self.prompt.len() + self.length.max
+        let later = self.clauses.as_ref().map_or(0, ClausePlan::longest_prompt);
+        self.prompt.len().max(later) + self.length.max
     }
 
     /// The answer without its end token.
@@ -220,6 +256,8 @@ impl<'a> Stepper<'a> {
                 advanced.push((i, id));
             }
         }
+        // Only once every token of the step is in, as a clause restart cannot be rolled back.
+        advanced.retain(|&(i, _)| batch[i].follow_clauses(self.template.end_token(batch[i].task)));
         advanced.sort_unstable();
         Ok(advanced)
     }
@@ -496,6 +534,58 @@ mod tests {
             .collect();
         run_to_completion(&mut stepper, &mut mixed).unwrap();
         assert_eq!(alone[0].generated, mixed[1].generated);
+    }
+
+    #[test]
+    fn a_chain_of_clauses_is_answered_from_each_clauses_own_prompt() {
+        let model = tiny_model();
+        let t = template();
+        let mut stepper = Stepper::new(&model, &t);
+        let end = t.end_token(Task::Robot);
+        let start = t.start_token(Task::Robot);
+        let whole = vec![27, 18223, 11114, 2651, 51681, start];
+        let (first, second) = (vec![27, 18223, start], vec![11114, 2651, 51681, start]);
+        let greedy = SamplingParams {
+            greedy: true,
+            ..SamplingParams::default()
+        };
+        let length = AnswerLength { min: 0, max: 12 };
+        let plan = ClausePlan::new(vec![first.clone(), second.clone()], true);
+        let mut seq = Sequence::new(&model, Task::Robot, None, whole, greedy, 0, length)
+            .with_clauses(Some(plan));
+        // The gait is chosen on the whole text, then the first clause takes over.
+        stepper.step(&mut [&mut seq]).unwrap();
+        let gait = seq.generated[0];
+        assert!(t.gait_of(gait).is_some());
+        assert_eq!(seq.prompt, [first, vec![gait]].concat());
+        for _ in 0..3 {
+            stepper.step(&mut [&mut seq]).unwrap();
+        }
+        assert_eq!(seq.generated.len(), 4, "{:?}", seq.generated);
+        // The model ends the first clause: the end token is dropped, the second clause begins
+        // and may not end before it has content.
+        stepper.record(&mut seq, end);
+        assert!(!seq.follow_clauses(end));
+        assert!(!seq.is_finished());
+        assert_eq!(seq.generated.len(), 4);
+        assert_eq!(seq.prompt, [second.clone(), vec![gait]].concat());
+        assert_eq!(seq.phase(&t), Phase::First);
+        for _ in 0..4 {
+            stepper.step(&mut [&mut seq]).unwrap();
+        }
+        // The second clause continues as its prompt alone, with the gait forced, would.
+        let forced = t.gait_of(gait);
+        let prompt = [second, vec![gait]].concat();
+        let mut alone = Sequence::new(&model, Task::Robot, forced, prompt, greedy, 0, length);
+        for _ in 0..4 {
+            stepper.step(&mut [&mut alone]).unwrap();
+        }
+        assert_eq!(seq.generated[4..], alone.generated[..]);
+        // The last clause's end token ends the answer.
+        stepper.record(&mut seq, end);
+        assert!(seq.follow_clauses(end));
+        assert_eq!(seq.finish, Some(FinishReason::EndToken));
+        assert_eq!(seq.answer().len(), 8);
     }
 
     #[test]

@@ -855,6 +855,7 @@ fn stats(r: &Running, now: Instant) -> RequestStats {
         prompt_truncated: q.checked.prompt_truncated,
         replaced_words: q.checked.replaced_words.clone(),
         best_of: q.checked.params.best_of,
+        clauses: q.checked.clauses.clone(),
         generated_tokens: usage.generated_tokens,
         queue_ms: ms(r.admitted.duration_since(q.submitted)),
         inference_ms: ms(now.duration_since(r.admitted)),

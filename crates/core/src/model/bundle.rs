@@ -68,6 +68,12 @@ pub struct MotionConfig {
     /// does. Requests may choose their own.
     #[serde(default = "default_goal_replan_tokens")]
     pub goal_replan_tokens: usize,
+    /// Text-to-robot and text-to-human texts that chain clauses ("walk forward, then turn
+    /// left") are answered clause by clause (see `engine::clause_plan`): for a model that does
+    /// single steps far better than the compositions it never saw. Off for checkpoints that
+    /// do not say (a model trained on real compositions reads them whole). Requests may choose.
+    #[serde(default)]
+    pub split_clauses: bool,
 }
 
 /// Four codes (0.8 s): measured on the shipped model, fewer re-aim before the motion gets
@@ -88,6 +94,7 @@ impl Default for MotionConfig {
             max_text_tokens: 64,
             max_prompt_tokens: 128,
             goal_replan_tokens: DEFAULT_GOAL_REPLAN_TOKENS,
+            split_clauses: false,
         }
     }
 }

@@ -256,6 +256,7 @@ pub fn evaluate(
         diversity_pairs: options.diversity_pairs,
         batch: options.batch,
         synonyms: bundle.synonyms.len(),
+        split_clauses: bundle.config.motion.split_clauses,
         sampling: format!(
             "motions: {}{}; captions: greedy",
             describe_sampling(&options.sampling),

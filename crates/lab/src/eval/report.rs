@@ -39,6 +39,9 @@ pub struct Settings {
     pub sampling: String,
     /// Entries of the bundle's synonyms.tsv that text prompts were read with (0: as written).
     pub synonyms: usize,
+    /// Text-to-robot and text-to-human texts that chain clauses were answered clause by
+    /// clause (the bundle's `split_clauses`).
+    pub split_clauses: bool,
     pub seconds: f64,
 }
 
@@ -374,6 +377,14 @@ impl EvalReport {
                     "as written (no synonyms)".to_owned()
                 } else {
                     format!("read with the bundle's {} synonyms", s.synonyms)
+                }
+            ),
+            format!(
+                "chains of clauses (text to robot, text to human): {}",
+                if s.split_clauses {
+                    "answered clause by clause"
+                } else {
+                    "answered whole"
                 }
             ),
             format!(

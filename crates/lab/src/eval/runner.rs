@@ -97,6 +97,7 @@ pub fn run_jobs(engine: &Engine, jobs: &[Job], label: &str, progress: bool) -> V
                         max_new_tokens: None,
                         min_new_tokens: None,
                         best_of: job.best_of,
+                        split_clauses: None,
                     };
                     (count, submit(engine, job, params))
                 })

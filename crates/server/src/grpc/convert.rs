@@ -26,6 +26,7 @@ impl From<Option<pb::GenerationOptions>> for ClientOptions {
             top_p: o.top_p,
             greedy: o.greedy,
             best_of: o.best_of.map(|n| n as usize),
+            split_clauses: o.split_clauses,
         }
     }
 }
@@ -92,6 +93,7 @@ fn stats_pb<T>(r: &Report<T>) -> pb::Stats {
             .collect(),
         generated_tokens: s.generated_tokens as u32,
         best_of: s.best_of as u32,
+        clauses: s.clauses.clone(),
         queue_ms: s.queue_ms,
         inference_ms: s.inference_ms,
         total_ms: s.total_ms,
@@ -301,9 +303,20 @@ mod tests {
                 (0u32..300).prop_map(Some),
                 any::<u32>().prop_map(Some)
             ],
+            any::<Option<bool>>(),
         );
         proptest::option::of(fields.prop_map(
-            |((n, best_of), seed, max_tokens, temperature, top_k, top_p, greedy, min_tokens)| {
+            |(
+                (n, best_of),
+                seed,
+                max_tokens,
+                temperature,
+                top_k,
+                top_p,
+                greedy,
+                min_tokens,
+                split_clauses,
+            )| {
                 pb::GenerationOptions {
                     // Mostly small counts, so that accepted requests stay cheap to build.
                     n: n.map(|n| if n % 4 == 0 { n } else { n % 4 }),
@@ -315,6 +328,7 @@ mod tests {
                     greedy,
                     min_tokens,
                     best_of,
+                    split_clauses,
                 }
             },
         ))

@@ -65,6 +65,12 @@ pub struct GenerationOptions {
     #[schema(minimum = 1, maximum = 32)]
     #[serde(default, deserialize_with = "json_rules::option")]
     pub best_of: Option<usize>,
+    /// Text-to-robot and text-to-human requests: a text that chains clauses with sequence
+    /// words ("walk forward, then turn left", "..., after that ...", "... before ...") is
+    /// answered clause by clause, each from its own prompt, and the motions joined into one
+    /// (see `stats.clauses`). Default: the model's `split_clauses` (GET /v1/models).
+    #[serde(default)]
+    pub split_clauses: Option<bool>,
 }
 
 #[derive(Debug, Clone, Deserialize, ToSchema)]
@@ -211,6 +217,7 @@ impl From<&GenerationOptions> for ClientOptions {
             top_p: o.sampling.top_p,
             greedy: o.sampling.greedy,
             best_of: o.best_of,
+            split_clauses: o.split_clauses,
         }
     }
 }
@@ -390,6 +397,9 @@ pub struct RequestStats {
     /// server's batch); the token counts include every candidate.
     #[schema(minimum = 1)]
     pub best_of: usize,
+    /// The clauses a text-to-robot or text-to-human text was answered as, one after the other,
+    /// each as the model read it (`options.split_clauses`); empty when it was read whole.
+    pub clauses: Vec<String>,
     pub generated_tokens: usize,
     pub queue_ms: f64,
     pub inference_ms: f64,
@@ -403,6 +413,7 @@ impl<T> From<&Report<T>> for RequestStats {
             prompt_tokens: s.prompt_tokens,
             prompt_truncated: s.prompt_truncated,
             replaced_words: s.replaced_words.iter().map(ReplacedWord::from).collect(),
+            clauses: s.clauses.clone(),
             best_of: s.best_of,
             generated_tokens: s.generated_tokens,
             queue_ms: s.queue_ms,
@@ -490,6 +501,9 @@ pub struct ModelsResponse {
     /// synonym it read (the bundle's `synonyms.tsv`; responses list the replacements in
     /// `stats.replaced_words`).
     pub synonyms: usize,
+    /// Text-to-robot and text-to-human texts that chain clauses are answered clause by clause
+    /// unless a request's `options.split_clauses` says otherwise.
+    pub split_clauses: bool,
 }
 
 #[derive(Debug, Clone, Serialize, ToSchema)]

@@ -200,8 +200,10 @@ function statsText(response, started, firstChunk) {
   if (firstChunk !== null && firstChunk !== undefined) parts.push(`first frames after ${ms(firstChunk)}`);
   const replaced = (st.replaced_words || []).map((r) => `"${r.word}" as "${r.read_as}"`);
   const read = replaced.length ? ` The model read ${replaced.join(', ')} (words it never saw in training).` : '';
+  const clauses = (st.clauses || []).map((c) => `"${c}"`);
+  const steps = clauses.length ? ` Answered clause by clause: ${clauses.join(', then ')}.` : '';
   const cut = st.prompt_truncated ? ' The text was cut to fit the prompt budget.' : '';
-  return `Done: ${parts.join(' · ')}.${read}${cut}`;
+  return `Done: ${parts.join(' · ')}.${read}${steps}${cut}`;
 }
 
 // ------------------------------------------------------------------ robot tasks
