@@ -673,7 +673,8 @@ components:
             Text-to-robot and text-to-human requests: a text that chains clauses with sequence
             words ("walk forward, then turn left", "..., after that ...", "... before ...") is
             answered clause by clause, each from its own prompt, and the motions joined into one
-            (see `stats.clauses`). Default: the model's `split_clauses` (GET /v1/models).
+            (see `stats.clauses`). Default: the model's `split_clauses` (GET /v1/models). Other
+            tasks read their input whole and refuse `true`.
       additionalProperties: false
     GoalGridInfo:
       type: object
@@ -833,6 +834,16 @@ components:
                 best_of:
                   type: integer
                   minimum: 2
+      - not:
+          required:
+          - options
+          properties:
+            options:
+              required:
+              - split_clauses
+              properties:
+                split_clauses:
+                  const: true
     HumanCaptionRequest:
       type: object
       properties:
@@ -905,17 +916,28 @@ components:
         properties:
           tokens:
             type: array
-      not:
-        required:
-        - options
-        properties:
-          options:
-            required:
-            - best_of
-            properties:
-              best_of:
-                type: integer
-                minimum: 2
+      allOf:
+      - not:
+          required:
+          - options
+          properties:
+            options:
+              required:
+              - best_of
+              properties:
+                best_of:
+                  type: integer
+                  minimum: 2
+      - not:
+          required:
+          - options
+          properties:
+            options:
+              required:
+              - split_clauses
+              properties:
+                split_clauses:
+                  const: true
     HumanFormat:
       type: string
       enum:
@@ -1268,17 +1290,28 @@ components:
         properties:
           tokens:
             type: array
-      not:
-        required:
-        - options
-        properties:
-          options:
-            required:
-            - best_of
-            properties:
-              best_of:
-                type: integer
-                minimum: 2
+      allOf:
+      - not:
+          required:
+          - options
+          properties:
+            options:
+              required:
+              - best_of
+              properties:
+                best_of:
+                  type: integer
+                  minimum: 2
+      - not:
+          required:
+          - options
+          properties:
+            options:
+              required:
+              - split_clauses
+              properties:
+                split_clauses:
+                  const: true
     RobotGoalRequest:
       type: object
       properties:
@@ -1322,17 +1355,28 @@ components:
         properties:
           cell:
             type: integer
-      not:
-        required:
-        - options
-        properties:
-          options:
-            required:
-            - best_of
-            properties:
-              best_of:
-                type: integer
-                minimum: 2
+      allOf:
+      - not:
+          required:
+          - options
+          properties:
+            options:
+              required:
+              - best_of
+              properties:
+                best_of:
+                  type: integer
+                  minimum: 2
+      - not:
+          required:
+          - options
+          properties:
+            options:
+              required:
+              - split_clauses
+              properties:
+                split_clauses:
+                  const: true
     RobotMotionRequest:
       type: object
       required:

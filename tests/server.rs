@@ -284,8 +284,8 @@ async fn invalid_requests_get_clear_errors() {
             "split_clauses applies to",
         ),
         (
-            "/v1/robot/caption",
-            json!({"tokens": [1, 2], "options": {"split_clauses": false}}),
+            "/v1/robot/goal",
+            json!({"cell": 3, "options": {"split_clauses": true}}),
             "split_clauses applies to",
         ),
         (
@@ -892,22 +892,24 @@ async fn a_client_that_leaves_frees_its_slot() {
 #[tokio::test]
 async fn a_plain_request_whose_client_leaves_is_cancelled() {
     let server = Server::start_with(&common::small_bundle(), &["--max-batch-size", "64"]);
+    // The longest answers of the longest task, so that the request runs several times as long
+    // as the client waits even in an optimised build on a fast machine.
     let body =
-        json!({"text": "a person runs", "options": {"n": 32, "min_tokens": 49, "max_tokens": 49}});
+        json!({"text": "walk forward", "options": {"n": 32, "min_tokens": 100, "max_tokens": 100}});
     let result = client()
-        .post(server.url("/v1/human/motion"))
+        .post(server.url("/v1/robot/motion"))
         .json(&body)
-        .timeout(Duration::from_millis(300))
+        .timeout(Duration::from_millis(100))
         .send()
         .await;
     assert!(
         result.is_err(),
-        "the request should still be running after 300 ms"
+        "the request should still be running after 100 ms"
     );
-    server.wait_for_cancellation("human").await;
+    server.wait_for_cancellation("robot").await;
     assert_eq!(
         server
-            .metric("motionglot_requests_total{task=\"human\",outcome=\"success\"}")
+            .metric("motionglot_requests_total{task=\"robot\",outcome=\"success\"}")
             .await,
         0.0
     );

@@ -166,19 +166,29 @@ pub fn document(limits: &BundleLimits) -> Value {
         "properties": {"options": ranked(), "stream": {"const": true}},
     });
     let ranked_options = json!({"required": ["options"], "properties": {"options": ranked()}});
+    // Only text-to-motion texts are split into clauses.
+    let split_options = json!({
+        "required": ["options"],
+        "properties": {"options": {
+            "required": ["split_clauses"],
+            "properties": {"split_clauses": {"const": true}},
+        }},
+    });
     edit("RobotMotionRequest", &|s| s["not"] = ranked_stream.clone());
     edit("HumanMotionRequest", &|s| {
         s["allOf"] = json!([{"not": bvh_stream}, {"not": ranked_stream}]);
     });
     edit("HumanAnswerRequest", &|s| {
-        s["allOf"] = json!([{"not": bvh_stream}, {"not": ranked_options}]);
+        s["allOf"] = json!([{"not": bvh_stream}, {"not": ranked_options}, {"not": split_options}]);
     });
     for name in [
         "RobotGoalRequest",
         "HumanCaptionRequest",
         "RobotCaptionRequest",
     ] {
-        edit(name, &|s| s["not"] = ranked_options.clone());
+        edit(name, &|s| {
+            s["allOf"] = json!([{"not": ranked_options}, {"not": split_options}]);
+        });
     }
     doc
 }
@@ -304,12 +314,17 @@ mod tests {
                 .len(),
             2
         );
-        for name in [
-            "RobotMotionRequest",
-            "RobotGoalRequest",
-            "RobotCaptionRequest",
+        assert!(schema("RobotMotionRequest")["not"].is_object());
+        // Ranking and clause splitting are refused by the tasks without a text to motion.
+        for (name, rules) in [
+            ("RobotGoalRequest", 2),
+            ("RobotCaptionRequest", 2),
+            ("HumanCaptionRequest", 2),
+            ("HumanAnswerRequest", 3),
         ] {
-            assert!(schema(name)["not"].is_object(), "{name}");
+            let all = schema(name)["allOf"].as_array().unwrap().clone();
+            assert_eq!(all.len(), rules, "{name}");
+            assert!(all.iter().all(|rule| rule["not"].is_object()), "{name}");
         }
         assert_eq!(
             schema("GenerationOptions")["properties"]["best_of"]["maximum"],

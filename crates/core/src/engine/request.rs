@@ -83,7 +83,7 @@ pub struct GenerationParams {
     pub best_of: usize,
     /// Whether a text-to-robot or text-to-human text that chains clauses ("walk forward, then
     /// turn left") is answered clause by clause (None: the bundle's `split_clauses`); other
-    /// tasks read their input whole. See [`super::clause_plan`].
+    /// tasks read their input whole (and refuse `Some(true)`). See [`super::clause_plan`].
     pub split_clauses: Option<bool>,
 }
 
@@ -563,7 +563,7 @@ fn check_params(
             "best_of applies to text-to-robot and text-to-human requests (candidates are ranked by how the model captions them), not to {task}"
         )));
     }
-    if params.split_clauses.is_some() && !matches!(task, Task::Robot | Task::Human) {
+    if params.split_clauses == Some(true) && !matches!(task, Task::Robot | Task::Human) {
         return Err(invalid(format!(
             "split_clauses applies to text-to-robot and text-to-human requests, not to {task}"
         )));

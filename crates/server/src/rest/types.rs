@@ -68,7 +68,8 @@ pub struct GenerationOptions {
     /// Text-to-robot and text-to-human requests: a text that chains clauses with sequence
     /// words ("walk forward, then turn left", "..., after that ...", "... before ...") is
     /// answered clause by clause, each from its own prompt, and the motions joined into one
-    /// (see `stats.clauses`). Default: the model's `split_clauses` (GET /v1/models).
+    /// (see `stats.clauses`). Default: the model's `split_clauses` (GET /v1/models). Other
+    /// tasks read their input whole and refuse `true`.
     #[serde(default)]
     pub split_clauses: Option<bool>,
 }
