@@ -133,10 +133,20 @@ impl Sequence {
     }
 
     /// Starts the model over from `prompt`; the answer so far stays (the next step prefills
-    /// the new prompt, then continues the answer from there).
+    /// the new prompt, then continues the answer from there). The positions the old and new
+    /// prompts share from the start keep their keys and values (attention is causal: they saw
+    /// the same tokens), so only the rest is prefilled; the new prompt's last token always is,
+    /// as its output draws the next token.
     pub fn restart(&mut self, prompt: Vec<u32>) {
+        let shared = self
+            .prompt
+            .iter()
+            .zip(&prompt)
+            .take_while(|(old, new)| old == new)
+            .count();
+        self.cache
+            .rewind(shared.min(prompt.len().saturating_sub(1)));
         self.prompt = prompt;
-        self.cache.rewind(0);
     }
 
     /// Whether the answer is long enough to end (its minimum length reached).
@@ -188,10 +198,12 @@ impl Sequence {
         }
     }
 
-    /// The model input of this sequence's next step: the prompt first, then the last sample.
+    /// The model input of this sequence's next step: the prompt (what the cache does not hold
+    /// of it) first, then the last sample.
     fn next_step(&mut self) -> SequenceStep<'_> {
-        let tokens = if self.cache.is_empty() {
-            self.prompt.as_slice()
+        let cached = self.cache.len();
+        let tokens = if cached < self.prompt.len() {
+            &self.prompt[cached..]
         } else {
             &self.generated[self.generated.len() - 1..]
         };
@@ -544,7 +556,7 @@ mod tests {
         let end = t.end_token(Task::Robot);
         let start = t.start_token(Task::Robot);
         let whole = vec![27, 18223, 11114, 2651, 51681, start];
-        let (first, second) = (vec![27, 18223, start], vec![11114, 2651, 51681, start]);
+        let (first, second) = (vec![27, 18223, start], vec![27, 2651, 51681, start]);
         let greedy = SamplingParams {
             greedy: true,
             ..SamplingParams::default()
@@ -558,6 +570,8 @@ mod tests {
         let gait = seq.generated[0];
         assert!(t.gait_of(gait).is_some());
         assert_eq!(seq.prompt, [first, vec![gait]].concat());
+        // The positions the whole text shares with the first clause stay cached.
+        assert_eq!(seq.cache.len(), 2);
         for _ in 0..3 {
             stepper.step(&mut [&mut seq]).unwrap();
         }
@@ -569,6 +583,7 @@ mod tests {
         assert!(!seq.is_finished());
         assert_eq!(seq.generated.len(), 4);
         assert_eq!(seq.prompt, [second.clone(), vec![gait]].concat());
+        assert_eq!(seq.cache.len(), 1);
         assert_eq!(seq.phase(&t), Phase::First);
         for _ in 0..4 {
             stepper.step(&mut [&mut seq]).unwrap();
@@ -607,6 +622,10 @@ mod tests {
         assert_eq!(seq.generated.len(), 4);
         // The cache holds the new prompt only (its last position's output drew the 4th code).
         assert_eq!(seq.cache.len(), prompt.len());
+        // Restarted on the same prompt, only its last token is fed again.
+        seq.restart(prompt.clone());
+        assert_eq!(seq.cache.len(), prompt.len() - 1);
+        assert_eq!(seq.next_step().tokens, &prompt[prompt.len() - 1..]);
         seq.end_now(t.end_token(Task::Goal));
         assert_eq!(seq.finish, Some(FinishReason::EndToken));
         assert_eq!(seq.answer().len(), 4);
