@@ -214,6 +214,58 @@ async fn goal_streams_and_clamps_to_the_requested_limits() {
 }
 
 #[tokio::test]
+async fn chains_of_clauses_stream_as_they_are_answered() {
+    let server = Server::start(&[]);
+    let mut client = connect(&server).await;
+    let text = "turn left, then walk back and then stop";
+    let split = Some(pb::GenerationOptions {
+        split_clauses: Some(true),
+        ..options(8, 60).unwrap()
+    });
+    let unary = client
+        .generate_robot_motion(pb::GenerateRobotMotionRequest {
+            text: text.into(),
+            options: split.clone(),
+            ..Default::default()
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(
+        unary.stats.unwrap().clauses,
+        ["turn left", "walk back", "stop"]
+    );
+    let mut request = stream_request(text, 8, 60, pb::Pacing::Asap);
+    request.options = split;
+    let (chunks, status) = collect(&mut client, request).await;
+    assert!(status.is_none(), "{status:?}");
+    assert_final_zero(&chunks);
+    let streamed = frames(&chunks);
+    let sample = &unary.samples[0];
+    assert_eq!(streamed.len(), sample.velocities.len());
+    for (a, b) in streamed.iter().zip(&sample.velocities) {
+        assert!((a[0] - b.v_forward).abs() < 1e-5 && (a[2] - b.yaw_rate).abs() < 1e-5);
+    }
+    // Caption requests read their input whole and refuse to split it.
+    let refused = client
+        .caption_robot_motion(pb::CaptionRobotMotionRequest {
+            motion: Some(pb::caption_robot_motion_request::Motion::Tokens(
+                pb::Tokens {
+                    tokens: vec![1, 2, 3],
+                },
+            )),
+            options: Some(pb::GenerationOptions {
+                split_clauses: Some(true),
+                ..Default::default()
+            }),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(refused.code(), tonic::Code::InvalidArgument);
+    assert!(refused.message().contains("split_clauses"), "{refused:?}");
+}
+
+#[tokio::test]
 async fn replaced_words_are_reported_in_the_stats() {
     let dir = common::tiny_bundle_with_synonyms("rearward\tbackward\n");
     let server = Server::start_with(dir.path(), &[]);

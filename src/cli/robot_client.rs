@@ -38,6 +38,10 @@ pub struct RobotClientArgs {
     /// Force the gait of a text command (trot or gallop).
     #[arg(long)]
     gait: Option<String>,
+    /// With --text: answer a chain of clauses clause by clause (true) or whole (false);
+    /// default: the server's model's choice.
+    #[arg(long, requires = "text")]
+    split_clauses: Option<bool>,
     #[arg(long)]
     seed: Option<u64>,
     /// Lower the server's velocity limits for this robot (m/s, m/s, m/s, rad/s; 0 = server's).
@@ -104,6 +108,7 @@ fn request(args: &RobotClientArgs) -> anyhow::Result<pb::StreamRobotMotionReques
         gait: gait as i32,
         options: Some(pb::GenerationOptions {
             seed: args.seed,
+            split_clauses: args.split_clauses,
             ..Default::default()
         }),
         pacing: match args.pacing {
