@@ -225,7 +225,7 @@ async fn chains_of_clauses_stream_as_they_are_answered() {
     let unary = client
         .generate_robot_motion(pb::GenerateRobotMotionRequest {
             text: text.into(),
-            options: split.clone(),
+            options: split,
             ..Default::default()
         })
         .await
