@@ -221,3 +221,13 @@ mv eval-test.json eval-test-v2.9.json && mv eval-test.md eval-test-v2.9.md
 motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+
+# 2026-12-21: the service answers chained clauses one by one (config.json "split_clauses": true;
+# no training). Reports of the same weights read whole (--clauses whole), then as served.
+mv eval-test.json eval-test-v2.10.json && mv eval-test.md eval-test-v2.10.md
+cp eval-val.json eval-val-v2.9.json && cp eval-val.md eval-val-v2.9.md
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+motionglot eval --bundle models/motionglot-tiny --split test --goal-cells 0 --mmod-samples 0 --best-of 4 \
+  --out-json eval-test-best-of-4-clauses.json --out-md eval-test-best-of-4-clauses.md
