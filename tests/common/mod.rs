@@ -164,7 +164,17 @@ impl Drop for Server {
     }
 }
 
+/// One client for the tests of a binary, without idle connections: the servers of tests that
+/// ran before bind ephemeral ports that a later server may get again, and a pooled connection
+/// to the dead one would be reset.
 pub fn client() -> reqwest::Client {
     static CLIENT: OnceLock<reqwest::Client> = OnceLock::new();
-    CLIENT.get_or_init(reqwest::Client::new).clone()
+    CLIENT
+        .get_or_init(|| {
+            reqwest::Client::builder()
+                .pool_max_idle_per_host(0)
+                .build()
+                .expect("a plain HTTP client builds")
+        })
+        .clone()
 }
