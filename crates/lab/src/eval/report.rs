@@ -282,6 +282,11 @@ pub struct HumanReport {
     /// a test-only phrasing.
     pub seen_phrasing: AccuracyGroup,
     pub novel_phrasing: AccuracyGroup,
+    /// Q&A: `accuracy` over the questions about situations that training questions describe
+    /// (on the test split, in a test-only question frame), and over those about a situation
+    /// no training question describes (text to human: every prompt is of the first kind).
+    pub seen_situation: AccuracyGroup,
+    pub novel_situation: AccuracyGroup,
     pub by_action: Vec<ActionAccuracy>,
     /// Between classifier features of generated and real motions.
     pub fid: Option<f64>,
@@ -409,6 +414,14 @@ impl EvalReport {
                 cell(q.seen_phrasing.accuracy, 1),
                 q.novel_phrasing.prompts,
                 cell(q.novel_phrasing.accuracy, 1),
+            ),
+            format!(
+                "Q&A by situation: situations training questions describe {} prompts, {} %; \
+                 situations no training question describes {} prompts, {} %",
+                q.seen_situation.prompts,
+                cell(q.seen_situation.accuracy, 1),
+                q.novel_situation.prompts,
+                cell(q.novel_situation.accuracy, 1),
             ),
             format!(
                 "failed samples: robot {}, goal {}, human {}, Q&A {}, human captions {}, robot captions {}",

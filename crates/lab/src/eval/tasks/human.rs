@@ -20,6 +20,8 @@ pub(in crate::eval) struct HumanPrompt<'a> {
     text: String,
     /// The text uses a test-only phrasing (a synonym never seen in training).
     novel_phrasing: bool,
+    /// A question about a situation no training question describes (Q&A only).
+    novel_situation: bool,
     labels: Vec<usize>,
     /// The real motion's HumanML3D features.
     features: &'a [f32],
@@ -40,6 +42,7 @@ pub(in crate::eval) fn text_to_human_prompts(
                 text: caption.map(|c| c.text.clone()).unwrap_or_default(),
                 novel_phrasing: caption
                     .is_some_and(|c| uses_held_out_phrasing(&c.templates, &held_out)),
+                novel_situation: false,
                 labels: s.actions.iter().map(|a| class_index(a.kind())).collect(),
                 features: &s.features,
             }
@@ -60,6 +63,10 @@ pub(in crate::eval) fn question_prompts(
             HumanPrompt {
                 text: s.question.clone(),
                 novel_phrasing: uses_held_out_phrasing(&s.templates, &held_out),
+                novel_situation: s
+                    .held_out
+                    .iter()
+                    .any(|id| id.starts_with("template:situation.")),
                 labels: vec![class_index(s.action.kind())],
                 features: &s.features,
             }
@@ -243,12 +250,9 @@ pub(in crate::eval) fn human_task(
     let generated = judge(classifier, &generated, prompts)?;
     let correct = &generated.correct;
     let hits = correct.len();
-    let group = |novel: bool| {
-        let prompts_in = prompts.iter().filter(|p| p.novel_phrasing == novel).count();
-        let hits_in = correct
-            .iter()
-            .filter(|&&i| prompts[i].novel_phrasing == novel)
-            .count();
+    let group = |belongs: &dyn Fn(&HumanPrompt) -> bool| {
+        let prompts_in = prompts.iter().filter(|p| belongs(p)).count();
+        let hits_in = correct.iter().filter(|&&i| belongs(&prompts[i])).count();
         AccuracyGroup {
             prompts: prompts_in,
             accuracy: percent(hits_in, prompts_in),
@@ -296,8 +300,10 @@ pub(in crate::eval) fn human_task(
         samples: prompts.len(),
         failed,
         accuracy: percent(hits, prompts.len()),
-        seen_phrasing: group(false),
-        novel_phrasing: group(true),
+        seen_phrasing: group(&|p| !p.novel_phrasing),
+        novel_phrasing: group(&|p| p.novel_phrasing),
+        seen_situation: group(&|p| !p.novel_situation),
+        novel_situation: group(&|p| p.novel_situation),
         by_action: by_action(prompts, &generated, &real, &round_trip),
         real_accuracy: percent(real.correct.len(), real.judged),
         round_trip_accuracy: percent(round_trip.correct.len(), round_trip.judged),
