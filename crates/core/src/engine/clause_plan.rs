@@ -188,24 +188,15 @@ pub struct ClausePlan {
 }
 
 impl ClausePlan {
-    /// A plan that starts on the whole text's prompt when `append_gait` (the model picks the
-    /// gait there, then the first of `prompts` takes over), else on `prompts[0]` (which the
-    /// caller makes the sequence's prompt; the plan keeps the rest).
-    pub fn new(prompts: Vec<Vec<u32>>, append_gait: bool) -> Self {
-        let mut upcoming: VecDeque<Vec<u32>> = prompts.into();
-        if !append_gait {
-            upcoming.pop_front();
-        }
+    /// A plan whose clauses still to come have the prompts `upcoming`: all of them when
+    /// `append_gait` (the sequence starts on the whole text, where the model picks the gait),
+    /// else those after the first clause, whose prompt the sequence starts on.
+    pub fn new(upcoming: Vec<Vec<u32>>, append_gait: bool) -> Self {
         Self {
-            upcoming,
+            upcoming: upcoming.into(),
             append_gait,
             clause_start: 0,
         }
-    }
-
-    /// The longest prompt still to come (for the sequence's token budget).
-    pub fn longest_prompt(&self) -> usize {
-        self.upcoming.iter().map(Vec::len).max().unwrap_or(0)
     }
 
     /// The prompt of the next clause for an answer whose tokens are `generated` (its first
@@ -315,7 +306,6 @@ mod tests {
         assert!(!chosen_gait.choosing_gait(&[90]));
         assert_eq!(chosen_gait.next_prompt(&[90, 7, 8]), Some(vec![3, 90]));
         assert_eq!(chosen_gait.clause_start, 3);
-        assert_eq!(chosen_gait.longest_prompt(), 3);
         assert_eq!(
             chosen_gait.next_prompt(&[90, 7, 8, 9]),
             Some(vec![4, 5, 6, 90])
@@ -323,7 +313,7 @@ mod tests {
         assert!(!chosen_gait.has_next());
         assert_eq!(chosen_gait.next_prompt(&[90]), None);
 
-        let mut plain = ClausePlan::new(prompts, false);
+        let mut plain = ClausePlan::new(prompts[1..].to_vec(), false);
         assert!(!plain.choosing_gait(&[7]));
         assert_eq!(plain.next_prompt(&[7]), Some(vec![3]));
         assert_eq!(plain.next_prompt(&[7, 8]), Some(vec![4, 5, 6]));

@@ -236,9 +236,10 @@ impl<T> TaskRequest<T> {
                     rerank = Some(Rerank::new(bundle, self.task, &text[..read])?);
                 }
                 let len = tokens.len();
-                let chain = match split {
-                    true => plan_clauses(bundle, self.task, self.gait, &text[..read])?,
-                    false => None,
+                let chain = if split {
+                    plan_clauses(bundle, self.task, self.gait, &text[..read])?
+                } else {
+                    None
                 };
                 let tokens = match chain {
                     Some(chain) => {
@@ -349,7 +350,7 @@ fn plan_clauses(
     if clauses.len() < 2 {
         return Ok(None);
     }
-    let prompts = clauses
+    let mut prompts = clauses
         .iter()
         .map(|clause| {
             let input = TaskInput::Text(clause.clone());
@@ -357,7 +358,7 @@ fn plan_clauses(
         })
         .collect::<Result<Vec<_>, _>>()?;
     let choose_gait = task == Task::Robot && gait.is_none();
-    let start = (!choose_gait).then(|| prompts[0].clone());
+    let start = (!choose_gait).then(|| prompts.remove(0));
     Ok(Some(ChainOfClauses {
         clauses,
         plan: ClausePlan::new(prompts, choose_gait),

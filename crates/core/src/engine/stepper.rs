@@ -184,12 +184,6 @@ impl Sequence {
         self.prompt.len()
     }
 
-    /// The most positions this sequence can occupy: its longest prompt and its answer limit.
-    pub fn token_budget(&self) -> usize {
-        let later = self.clauses.as_ref().map_or(0, ClausePlan::longest_prompt);
-        self.prompt.len().max(later) + self.length.max
-    }
-
     /// The answer without its end token.
     pub fn answer(&self) -> &[u32] {
         match self.finish {
