@@ -20,7 +20,8 @@
 //!
 //! # Model
 //!
-//! Standardised input (train mean and spread, the spread floored at 0.01) → [`ClassifierConfig::hidden`] ReLU →
+//! Standardised input (train mean and spread, the spread floored at 0.01, at 0.25 for the net
+//! root displacement) → [`ClassifierConfig::hidden`] ReLU →
 //! [`ClassifierConfig::embedding`] ReLU (the features) → 14 action logits, trained full-batch
 //! with AdamW on a softmax cross-entropy whose target spreads its mass evenly over the
 //! sample's actions (a two-action composition is half one, half the other). Weights start
@@ -60,6 +61,23 @@ const CAP: f32 = 1e4;
 /// thousands and swamped every other feature. The features are in metres, seconds and
 /// radians, and a hundredth of those is finer than anything that tells actions apart.
 const SPREAD_FLOOR: f32 = 0.01;
+/// Least spread of the clip's net root displacement (m). The synthetic motions never move
+/// sideways on purpose, so the train spread of the sideways displacement is ~0 and the
+/// general floor made a decimetre of drift a ten-sigma outlier: real test motions passed
+/// through the VQ-VAE, whose root paths and poses match the originals within centimetres,
+/// were read as other actions 40 % of the time. Actions that move differ by half a metre or
+/// more (one jump forward), so a quarter metre of drift tells none apart.
+const DISPLACEMENT_SPREAD_FLOOR: f32 = 0.25;
+/// Index in [`joint_features`] of the net root displacement (sideways, forward).
+const DISPLACEMENT: std::ops::Range<usize> = 3 * SEGMENT_DIM + 1..3 * SEGMENT_DIM + 3;
+
+fn spread_floor(feature: usize) -> f32 {
+    if DISPLACEMENT.contains(&feature) {
+        DISPLACEMENT_SPREAD_FLOOR
+    } else {
+        SPREAD_FLOOR
+    }
+}
 
 /// The class index of an action kind (its position in [`ActionKind::ALL`]).
 pub fn class_index(kind: ActionKind) -> usize {
@@ -487,7 +505,8 @@ fn fit_scaler(examples: &[Example]) -> (Vec<f32>, Vec<f32>) {
     }
     let std = var
         .iter()
-        .map(|v| (v.sqrt() as f32).max(SPREAD_FLOOR))
+        .enumerate()
+        .map(|(k, v)| (v.sqrt() as f32).max(spread_floor(k)))
         .collect();
     (mean.into_iter().map(|m| m as f32).collect(), std)
 }
@@ -554,6 +573,33 @@ mod tests {
         let z = (0.931 - mean[0]) / std[0];
         assert!((z - 0.1).abs() < 1e-3, "{z}");
         assert!((std[1] - 0.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_clip_drifting_sideways_keeps_its_net_displacement_floor() {
+        // Train motions that never move sideways: the sideways displacement's spread is 0.
+        let example = |shift: f32| Example {
+            features: (0..FEATURE_DIM).map(|k| shift * k as f32).collect(),
+            labels: vec![0],
+        };
+        let mut still = example(0.0);
+        still.features[DISPLACEMENT.start] = 0.0;
+        let (_, std) = fit_scaler(&[still, example(1e-5)]);
+        assert_eq!(std[DISPLACEMENT.start], DISPLACEMENT_SPREAD_FLOOR);
+        assert_eq!(std[DISPLACEMENT.end - 1], DISPLACEMENT_SPREAD_FLOOR);
+        assert_eq!(std[DISPLACEMENT.start - 1], SPREAD_FLOOR);
+        // The sideways displacement is the second value after the three segment summaries.
+        let pose: Pose = [[0.0; 3]; 22];
+        let mut moved = pose;
+        for joint in &mut moved {
+            joint[0] = 0.3;
+        }
+        let f = joint_features(&[pose, moved], 20.0);
+        assert!(
+            (f[DISPLACEMENT.start].abs() - 0.3).abs() < 1e-6,
+            "{:?}",
+            &f[DISPLACEMENT]
+        );
     }
 
     #[test]
