@@ -231,3 +231,10 @@ motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
 motionglot eval --bundle models/motionglot-tiny --split test --goal-cells 0 --mmod-samples 0 --best-of 4 \
   --out-json eval-test-best-of-4-clauses.json --out-md eval-test-best-of-4-clauses.md
+
+# 2026-12-21: the evaluator's action classifier standardises the net root displacement with a
+# spread of at least 0.25 m (no training; same weights). The reports of the service's reading,
+# regenerated with the same commands (the 0.01 m reports are in the git history).
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
