@@ -122,20 +122,24 @@ fn to_local((dx, dz): (f32, f32), (fx, fz): (f32, f32)) -> (f32, f32) {
     (dx * fz - dz * fx, dx * fx + dz * fz)
 }
 
-fn per_frame(joints: &[Pose], fps: f32) -> Frames {
+fn facings(joints: &[Pose]) -> Vec<(f32, f32)> {
     let mut facings = Vec::with_capacity(joints.len());
     let mut previous = (0.0, 1.0);
     for pose in joints {
         previous = facing(pose, previous);
         facings.push(previous);
     }
-    let mut yaw = Vec::with_capacity(joints.len());
-    for (i, &(fx, fz)) in facings.iter().enumerate() {
+    facings
+}
+
+/// The facing angle of each frame (rad), unwrapped so that a whole turn reads as 2π.
+fn unwrapped_yaw(facings: &[(f32, f32)]) -> Vec<f32> {
+    let mut yaw: Vec<f32> = Vec::with_capacity(facings.len());
+    for &(fx, fz) in facings {
         let raw = fx.atan2(fz);
-        let value = match i {
-            0 => raw,
-            _ => {
-                let last: f32 = yaw[i - 1];
+        let value = match yaw.last() {
+            None => raw,
+            Some(&last) => {
                 let delta = (raw - last + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
                     - std::f32::consts::PI;
                 last + delta
@@ -143,6 +147,22 @@ fn per_frame(joints: &[Pose], fps: f32) -> Frames {
         };
         yaw.push(value);
     }
+    yaw
+}
+
+/// How far the body turns from the first frame to the last (rad, signed; 0 for fewer than two
+/// frames).
+pub fn net_turn(joints: &[Pose]) -> f32 {
+    let yaw = unwrapped_yaw(&facings(joints));
+    match (yaw.first(), yaw.last()) {
+        (Some(first), Some(last)) => last - first,
+        _ => 0.0,
+    }
+}
+
+fn per_frame(joints: &[Pose], fps: f32) -> Frames {
+    let facings = facings(joints);
+    let yaw = unwrapped_yaw(&facings);
     let mut local = Vec::with_capacity(joints.len());
     let mut speed = Vec::with_capacity(joints.len());
     let mut root = Vec::with_capacity(joints.len());

@@ -241,6 +241,7 @@ pub struct HumanVqReport {
     /// In SMPL joint order.
     pub per_joint: Vec<JointError>,
     pub waves: WaveHeights,
+    pub turns: TurnAmounts,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -262,6 +263,19 @@ pub struct WaveHeights {
     /// % of waves whose wrist peaks above the shoulder.
     pub real_above_shoulder: Option<f64>,
     pub reconstructed_above_shoulder: Option<f64>,
+}
+
+/// How far the body turns in each turn around (rad), real against reconstructed.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TurnAmounts {
+    pub turns: usize,
+    /// Mean absolute net turn of the real motions.
+    pub real_mean_rad: Option<f64>,
+    /// Mean absolute difference of the reconstructed net turn from the real one.
+    pub reconstructed_mean_error_rad: Option<f64>,
+    /// % of reconstructions whose net turn is within a third of the real one (the robot
+    /// steps' amount rule).
+    pub reconstructed_within_a_third: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -841,7 +855,9 @@ impl HumanVqReport {
             "\n## Human VQ-VAE reconstruction\n\n{} motions ({} failed), {} frames; mean joint \
              position error {} mm as recovered (root drift included), {} mm relative to the \
              pelvis. Waves: {}; the waving wrist peaks {} m above the shoulder in the real \
-             motions ({} % of them above it) and {} m in the reconstructions ({} %).\n\n\
+             motions ({} % of them above it) and {} m in the reconstructions ({} %). Turns \
+             around: {}; the real motions turn {} rad, the reconstructions miss that by {} rad \
+             on average ({} % within a third of it).\n\n\
              | Joint | Mean error (mm) | Relative to the pelvis (mm) | Speed relative to the \
              pelvis, real (m/s) | … reconstructed (m/s) |\n|---|---:|---:|---:|---:|\n",
             self.motions,
@@ -854,6 +870,10 @@ impl HumanVqReport {
             cell(w.real_above_shoulder, 1),
             cell(w.reconstructed_peak_above_shoulder_m, 3),
             cell(w.reconstructed_above_shoulder, 1),
+            self.turns.turns,
+            cell(self.turns.real_mean_rad, 2),
+            cell(self.turns.reconstructed_mean_error_rad, 2),
+            cell(self.turns.reconstructed_within_a_third, 1),
         );
         for j in &self.per_joint {
             out.push_str(&format!(

@@ -1,8 +1,9 @@
 //! The human VQ-VAE on its own: every motion of the split encoded and decoded, joint positions
 //! recovered from the real and the reconstructed features; the mean position error of each
 //! joint (as recovered, so the root trajectory's drift counts, and relative to the pelvis),
-//! and for each wave how far above its shoulder the waving wrist gets in both (what a gesture
-//! needs of the tokenizer before the GPT can produce it).
+//! for each wave how far above its shoulder the waving wrist gets in both (what a gesture
+//! needs of the tokenizer before the GPT can produce it), and for each turn around how far the
+//! body turns in both (the heading is the integral of a decoded yaw rate, whose errors add up).
 
 use motionglot_core::motion::human::{
     recover_from_ric, Pose, FEATURE_DIM, JOINT_COUNT, JOINT_NAMES,
@@ -10,8 +11,9 @@ use motionglot_core::motion::human::{
 use motionglot_core::motion::vec3::{norm, sub};
 
 use crate::data::{Action, HumanSample, Side};
+use crate::eval::classifier::net_turn;
 use crate::eval::data::spread_indices;
-use crate::eval::report::{HumanVqReport, JointError, WaveHeights};
+use crate::eval::report::{HumanVqReport, JointError, TurnAmounts, WaveHeights};
 use crate::eval::{Context, EvalData};
 
 /// Joint indices of the shoulders and wrists (SMPL order), left then right.
@@ -28,7 +30,7 @@ pub(in crate::eval) fn human_vq(cx: &Context, data: &EvalData) -> HumanVqReport 
     let (mut real_speed, mut recon_speed) = ([0f64; JOINT_COUNT], [0f64; JOINT_COUNT]);
     let mut steps = 0usize;
     let (mut frames, mut failed) = (0usize, 0usize);
-    let mut waves = Vec::new();
+    let (mut waves, mut turns) = (Vec::new(), Vec::new());
     for &i in &indices {
         let sample = &data.human[i];
         let Some((real, recon)) = reconstruct(cx, sample) else {
@@ -47,6 +49,7 @@ pub(in crate::eval) fn human_vq(cx: &Context, data: &EvalData) -> HumanVqReport 
         add_pose_speeds(&real, &mut real_speed);
         add_pose_speeds(&recon, &mut recon_speed);
         waves.extend(wave_heights(sample, &real, &recon));
+        turns.extend(turns_around(sample, &real, &recon));
     }
     let mm = |sum: f64, count: usize| (count > 0).then(|| 1000.0 * sum / count as f64);
     let fps = f64::from(motionglot_core::motion::human::FPS);
@@ -70,6 +73,7 @@ pub(in crate::eval) fn human_vq(cx: &Context, data: &EvalData) -> HumanVqReport 
         root_relative_error_mm,
         per_joint,
         waves: summarise_waves(&waves),
+        turns: summarise_turns(&turns),
     }
 }
 
@@ -141,6 +145,41 @@ fn wave_heights(sample: &HumanSample, real: &[Pose], recon: &[Pose]) -> Vec<(f32
         .collect()
 }
 
+/// For each turn around of `sample`: the net turn (rad) over its frames in the real and in the
+/// reconstructed motion.
+fn turns_around(sample: &HumanSample, real: &[Pose], recon: &[Pose]) -> Vec<(f32, f32)> {
+    sample
+        .actions
+        .iter()
+        .zip(&sample.segments)
+        .filter(|(action, _)| matches!(action, Action::TurnAround { .. }))
+        .filter_map(|(_, span)| {
+            let turn = |poses: &[Pose]| {
+                let frames = poses.get(span.start..span.end.min(poses.len()))?;
+                (frames.len() > 1).then(|| net_turn(frames))
+            };
+            Some((turn(real)?, turn(recon)?))
+        })
+        .collect()
+}
+
+fn summarise_turns(turns: &[(f32, f32)]) -> TurnAmounts {
+    let n = turns.len();
+    let mean = |f: &dyn Fn(&(f32, f32)) -> f32| {
+        (n > 0).then(|| turns.iter().map(|t| f64::from(f(t))).sum::<f64>() / n as f64)
+    };
+    let within = turns
+        .iter()
+        .filter(|(real, recon)| (recon - real).abs() <= real.abs() / 3.0)
+        .count();
+    TurnAmounts {
+        turns: n,
+        real_mean_rad: mean(&|t| t.0.abs()),
+        reconstructed_mean_error_rad: mean(&|t| (t.1 - t.0).abs()),
+        reconstructed_within_a_third: (n > 0).then(|| 100.0 * within as f64 / n as f64),
+    }
+}
+
 fn summarise_waves(waves: &[(f32, f32)]) -> WaveHeights {
     let n = waves.len();
     let mean = |f: fn(&(f32, f32)) -> f32| {
@@ -187,5 +226,17 @@ mod tests {
         assert_eq!(summary.real_above_shoulder, Some(100.0));
         assert_eq!(summary.reconstructed_above_shoulder, Some(50.0));
         assert_eq!(summarise_waves(&[]).real_above_shoulder, None);
+    }
+
+    #[test]
+    fn turn_summary_compares_the_reconstructed_turn_with_the_real_one() {
+        let pi = std::f32::consts::PI;
+        let summary = summarise_turns(&[(pi, 0.5 * pi), (-pi, -0.9 * pi)]);
+        assert_eq!(summary.turns, 2);
+        assert!((summary.real_mean_rad.unwrap() - f64::from(pi)).abs() < 1e-5);
+        let error = summary.reconstructed_mean_error_rad.unwrap();
+        assert!((error - 0.3 * f64::from(pi)).abs() < 1e-5, "{error}");
+        assert_eq!(summary.reconstructed_within_a_third, Some(50.0));
+        assert_eq!(summarise_turns(&[]).reconstructed_within_a_third, None);
     }
 }
