@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Trains the shipped default model models/motionglot-tiny from scratch on this machine:
 # synthetic datasets -> robot and human VQ-VAEs (in parallel) -> GPT-2 (4 layers, grown to 8
-# for its last three legs) -> bundle -> the human VQ-VAE's decoder fine-tuned (three times).
+# for its last three legs) -> bundle -> the human VQ-VAE's decoder fine-tuned (five times).
 #
 #   scripts/train-default-model.sh [WORK_DIR]      (default WORK_DIR: target/train-default)
 #
@@ -26,6 +26,8 @@ GPT_LEG8_STEPS=${GPT_LEG8_STEPS:-12000}
 GPT_LEG9_STEPS=${GPT_LEG9_STEPS:-7000}
 VQ_HUMAN_DECODER2_STEPS=${VQ_HUMAN_DECODER2_STEPS:-3000}
 VQ_HUMAN_DECODER3_STEPS=${VQ_HUMAN_DECODER3_STEPS:-1500}
+VQ_HUMAN_DECODER4_STEPS=${VQ_HUMAN_DECODER4_STEPS:-1500}
+VQ_HUMAN_DECODER5_STEPS=${VQ_HUMAN_DECODER5_STEPS:-1500}
 RESUME=${RESUME:-1}
 
 resume_flag=()
@@ -118,26 +120,35 @@ deep_leg "$WORK/ckpt/gpt8" "$WORK/ckpt/gpt8-leg8" "$GPT_LEG8_STEPS" 2e-4 300 8 g
 deep_leg "$WORK/ckpt/gpt8-leg8" "$WORK/ckpt/gpt8-leg9" "$GPT_LEG9_STEPS" 1.5e-4 200 9 gpt-leg9
 "$BIN" train export --checkpoint "$WORK/ckpt/gpt8-leg9" --out "$OUT" --data "$WORK/data-full"
 
-# The human VQ-VAE's decoder alone, fine-tuned from checkpoint FROM into NAME (the encoder and
-# codebook stay, so every motion keeps its codes and the GPT stays valid), always with the term
-# on the heading its decoded motions drift to: decoder_fine_tune FROM NAME [more options].
+# The human VQ-VAE's decoder alone, fine-tuned from checkpoint FROM into NAME on dataset DATA
+# (the encoder and codebook stay, so every motion keeps its codes and the GPT stays valid),
+# always with a term of weight HEADING on the heading its decoded motions drift to:
+# decoder_fine_tune FROM NAME DATA HEADING [more options].
 decoder_fine_tune() {
-  local from=$1 name=$2
-  shift 2
-  "$BIN" train vqvae --embodiment human --width 64 --nb-code 256 --data "$WORK/data" \
-    --init-from "$WORK/ckpt/$from" --decoder-only --heading-weight 0.005 --arm-weight 2.0 \
+  local from=$1 name=$2 data=$3 heading=$4
+  shift 4
+  "$BIN" train vqvae --embodiment human --width 64 --nb-code 256 --data "$WORK/$data" \
+    --init-from "$WORK/ckpt/$from" --decoder-only --heading-weight "$heading" --arm-weight 2.0 \
     --batch 32 --out "$WORK/ckpt/$name" "$@" \
     > "$WORK/logs/$name.json" 2> "$WORK/logs/$name.log"
 }
-decoder_fine_tune vq-human vq-human-decoder --steps 300 --lr 2e-4 --warmup 20 --val-every 300 \
-  --checkpoint-every 300 --log-every 100 --seed 7
+decoder_fine_tune vq-human vq-human-decoder data 0.005 --steps 300 --lr 2e-4 --warmup 20 \
+  --val-every 300 --checkpoint-every 300 --log-every 100 --seed 7
 # Then 3,000 steps more with a term on the path the decoded root drifts from as well (the
 # running sum of its ground-plane velocity error), and 1,500 more at a lower learning rate.
-decoder_fine_tune vq-human-decoder vq-human-decoder2 --root-path-weight 0.005 \
+decoder_fine_tune vq-human-decoder vq-human-decoder2 data 0.005 --root-path-weight 0.005 \
   --steps "$VQ_HUMAN_DECODER2_STEPS" --lr 2e-4 --warmup 50 --val-every 1000 \
   --checkpoint-every 500 --log-every 250 --seed 7
-decoder_fine_tune vq-human-decoder2 vq-human-decoder3 --root-path-weight 0.005 \
+decoder_fine_tune vq-human-decoder2 vq-human-decoder3 data 0.005 --root-path-weight 0.005 \
   --steps "$VQ_HUMAN_DECODER3_STEPS" --lr 1e-4 --warmup 50 --val-every 1500 \
   --checkpoint-every 500 --log-every 250 --seed 8
-cp "$WORK/ckpt/vq-human-decoder3/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
+# Then twice 1,500 steps on the full-size data with the heading term ten, then thirty times as
+# heavy: decoded turns around had turned 0.5 to 4.5 rad for the real motions' pi.
+decoder_fine_tune vq-human-decoder3 vq-human-decoder4 data-full 0.05 --root-path-weight 0.005 \
+  --steps "$VQ_HUMAN_DECODER4_STEPS" --lr 1e-4 --warmup 50 --val-every 1500 \
+  --checkpoint-every 500 --log-every 250 --seed 10
+decoder_fine_tune vq-human-decoder4 vq-human-decoder5 data-full 0.15 --root-path-weight 0.01 \
+  --steps "$VQ_HUMAN_DECODER5_STEPS" --lr 1e-4 --warmup 50 --val-every 1500 \
+  --checkpoint-every 500 --log-every 250 --seed 11
+cp "$WORK/ckpt/vq-human-decoder5/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
 echo "trained in $(( $(date +%s) - start )) s; bundle: $OUT" >&2
