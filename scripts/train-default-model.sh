@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Trains the shipped default model models/motionglot-tiny from scratch on this machine:
 # synthetic datasets -> robot and human VQ-VAEs (in parallel) -> GPT-2 (4 layers, grown to 8
-# for its last three legs) -> bundle -> the human VQ-VAE's decoder fine-tuned (five times).
+# for its last three legs) -> bundle -> the human VQ-VAE's decoder fine-tuned (six times).
 #
 #   scripts/train-default-model.sh [WORK_DIR]      (default WORK_DIR: target/train-default)
 #
@@ -28,6 +28,7 @@ VQ_HUMAN_DECODER2_STEPS=${VQ_HUMAN_DECODER2_STEPS:-3000}
 VQ_HUMAN_DECODER3_STEPS=${VQ_HUMAN_DECODER3_STEPS:-1500}
 VQ_HUMAN_DECODER4_STEPS=${VQ_HUMAN_DECODER4_STEPS:-1500}
 VQ_HUMAN_DECODER5_STEPS=${VQ_HUMAN_DECODER5_STEPS:-1500}
+VQ_HUMAN_DECODER6_STEPS=${VQ_HUMAN_DECODER6_STEPS:-1500}
 RESUME=${RESUME:-1}
 
 resume_flag=()
@@ -150,5 +151,9 @@ decoder_fine_tune vq-human-decoder3 vq-human-decoder4 data-full 0.05 --root-path
 decoder_fine_tune vq-human-decoder4 vq-human-decoder5 data-full 0.15 --root-path-weight 0.01 \
   --steps "$VQ_HUMAN_DECODER5_STEPS" --lr 1e-4 --warmup 50 --val-every 1500 \
   --checkpoint-every 500 --log-every 250 --seed 11
-cp "$WORK/ckpt/vq-human-decoder5/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
+# And 1,500 more with a term on the knee, ankle and foot positions: kicks had come back smoothed.
+decoder_fine_tune vq-human-decoder5 vq-human-decoder6 data-full 0.15 --root-path-weight 0.01 \
+  --leg-weight 2.0 --steps "$VQ_HUMAN_DECODER6_STEPS" --lr 1e-4 --warmup 50 --val-every 1500 \
+  --checkpoint-every 500 --log-every 250 --seed 13
+cp "$WORK/ckpt/vq-human-decoder6/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
 echo "trained in $(( $(date +%s) - start )) s; bundle: $OUT" >&2

@@ -111,6 +111,9 @@ pub struct VqArgs {
     /// (human only; 0 is T2M-GPT's objective).
     #[arg(long, default_value_t = 0.0)]
     arm_weight: f64,
+    /// The same on the knee, ankle and foot positions (human only).
+    #[arg(long, default_value_t = 0.0)]
+    leg_weight: f64,
     #[arg(long, default_value_t = 250)]
     val_every: usize,
     #[arg(long, default_value_t = 250)]
@@ -317,6 +320,7 @@ fn train_vq(args: VqArgs) -> anyhow::Result<()> {
         batch: args.batch,
         window: args.window,
         arm_weight: args.arm_weight,
+        leg_weight: args.leg_weight,
         heading_weight: args.heading_weight,
         root_path_weight: args.root_path_weight,
         decoder_only: args.decoder_only,

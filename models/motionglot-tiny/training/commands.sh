@@ -239,11 +239,12 @@ motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-tes
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
 
-# Human decoder v2.11 (2026-12-21): v2.10's decoder fine-tuned twice 1,500 steps more, alone, on
-# the full-size data (data-full: `motionglot dataset build --out data-full --size full --seed
-# 2024`), with the heading term 10x (0.05), then 30x (0.15, path term 0.01) as heavy as before;
-# chosen on the val split's quick evaluation; the encoder and codebook unchanged (same codes, the
-# v2.9 GPT stays as trained).
+# Human decoder v2.11 (2026-12-21): v2.10's decoder fine-tuned three times 1,500 steps more,
+# alone, on the full-size data (data-full: `motionglot dataset build --out data-full --size full
+# --seed 2024`), with the heading term 10x (0.05), then 30x (0.15, path term 0.01) as heavy as
+# before, then with a term on the knee, ankle and foot positions (--leg-weight 2); each chosen on
+# the val split's quick evaluation; the encoder and codebook unchanged (same codes, the v2.9 GPT
+# stays as trained).
 mkdir -p ft4/base
 cp models/motionglot-tiny/vqvae_human.safetensors ft4/base/vqvae.safetensors
 cp models/motionglot-tiny/training/vq-human-decoder3-state.json ft4/base/state.json
@@ -257,15 +258,21 @@ motionglot train vqvae --embodiment human --width 64 --nb-code 256 --data data-f
   --arm-weight 2.0 --out ft4/h0.15 --steps 1500 --batch 32 --lr 1e-4 --warmup 50 \
   --val-every 1500 --checkpoint-every 500 --log-every 250 --seed 11 \
   > logs/vq-human-decoder5.json 2> logs/vq-human-decoder5.log
-for f in 0.05 0.15; do
-  mkdir -p ft4/bundle-heading-$f
-  cp models/motionglot-tiny/{config.json,tokenizer.json,gpt2.safetensors,synonyms.tsv,vqvae_robot.safetensors} ft4/bundle-heading-$f/
-  cp ft4/h$f/vqvae.safetensors ft4/bundle-heading-$f/vqvae_human.safetensors
+motionglot train vqvae --embodiment human --width 64 --nb-code 256 --data data-full \
+  --init-from ft4/h0.15 --decoder-only --heading-weight 0.15 --root-path-weight 0.01 \
+  --arm-weight 2.0 --leg-weight 2.0 --out ft4/leg2 --steps 1500 --batch 32 --lr 1e-4 --warmup 50 \
+  --val-every 1500 --checkpoint-every 500 --log-every 250 --seed 13 \
+  > logs/vq-human-decoder6.json 2> logs/vq-human-decoder6.log
+for f in heading-0.05:h0.05 heading-0.15:h0.15 legs-2:leg2; do
+  mkdir -p ft4/bundle-${f%%:*}
+  cp models/motionglot-tiny/{config.json,tokenizer.json,gpt2.safetensors,synonyms.tsv,vqvae_robot.safetensors} ft4/bundle-${f%%:*}/
+  cp ft4/${f##*:}/vqvae.safetensors ft4/bundle-${f%%:*}/vqvae_human.safetensors
 done
 motionglot eval --bundle models/motionglot-tiny --split val --goal-cells 0 --mmod-samples 0 --out-json eval-val-quick-v2.10-floor.json --out-md eval-val-quick-v2.10-floor.md
 motionglot eval --bundle ft4/bundle-heading-0.05 --split val --goal-cells 0 --mmod-samples 0 --out-json eval-val-quick-heading-0.05.json --out-md eval-val-quick-heading-0.05.md
-motionglot eval --bundle ft4/bundle-heading-0.15 --split val --goal-cells 0 --mmod-samples 0 --out-json eval-val-quick-v2.11.json --out-md eval-val-quick-v2.11.md
-cp ft4/h0.15/vqvae.safetensors models/motionglot-tiny/vqvae_human.safetensors
+motionglot eval --bundle ft4/bundle-heading-0.15 --split val --goal-cells 0 --mmod-samples 0 --out-json eval-val-quick-heading-0.15.json --out-md eval-val-quick-heading-0.15.md
+motionglot eval --bundle ft4/bundle-legs-2 --split val --goal-cells 0 --mmod-samples 0 --out-json eval-val-quick-v2.11.json --out-md eval-val-quick-v2.11.md
+cp ft4/leg2/vqvae.safetensors models/motionglot-tiny/vqvae_human.safetensors
 mv eval-test.json eval-test-v2.10-clauses.json && mv eval-test.md eval-test-v2.10-clauses.md
 mv eval-val.json eval-val-v2.10.json && mv eval-val.md eval-val-v2.10.md
 motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md

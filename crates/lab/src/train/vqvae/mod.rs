@@ -12,8 +12,9 @@
 //! codebook initialised from encoder outputs on the first batch, random 64-frame windows.
 //! The velocity term is T2M-GPT's for HumanML3D features (smooth L1 of the root-relative joint
 //! positions, channels 4..67); for robot velocities it is the smooth L1 of the frame-to-frame
-//! differences. `arm_weight`, `heading_weight` and `root_path_weight` add terms of our own on
-//! the arm joints' positions and on the heading and path the decoded root drifts to.
+//! differences. `arm_weight`, `leg_weight`, `heading_weight` and `root_path_weight` add terms of
+//! our own on the arm and leg joints' positions and on the heading and path the decoded root
+//! drifts to.
 //!
 //! A checkpoint directory holds `vqvae.safetensors` (weights + `normalization.mean/std`),
 //! `ema.safetensors` (EMA counts and sums) and `state.json` ([`VqState`]). The AdamW moments
@@ -84,6 +85,11 @@ pub struct VqTrainOptions {
     /// near their average pose (a raised, waving hand comes back below the shoulder).
     #[serde(default)]
     pub arm_weight: f64,
+    /// The same on the knee, ankle and foot positions (human only; 0: off): a kick is a
+    /// brief, fast swing of one leg that the reconstruction smooths away (real kicks through
+    /// the VQ-VAE were read as kicks 38 % of the time on the val split).
+    #[serde(default)]
+    pub leg_weight: f64,
     /// Weight of a smooth-L1 term on the running sum of the root's yaw-velocity error along the
     /// window, i.e. on the heading the decoded motion drifts to (human only; 0: off). Per-frame
     /// yaw errors that the reconstruction loss deems small add up: the decoded body faces ever
@@ -119,6 +125,7 @@ impl Default for VqTrainOptions {
             log_every: 25,
             max_val_windows: 256,
             arm_weight: 0.0,
+            leg_weight: 0.0,
             heading_weight: 0.0,
             root_path_weight: 0.0,
             decoder_only: false,
@@ -224,6 +231,7 @@ pub fn train_vqvae(
     let d = cfg.input_dim;
     let terms = ExtraTerms {
         arm: opts.arm_weight,
+        leg: opts.leg_weight,
         heading: opts.heading_weight,
         root_path: opts.root_path_weight,
     };
@@ -470,6 +478,8 @@ pub(crate) mod tests {
             decoder_only: true,
             heading_weight: 0.5,
             root_path_weight: 0.5,
+            arm_weight: 0.5,
+            leg_weight: 0.5,
             ..options(10)
         };
         let report = train_vqvae(

@@ -26,6 +26,9 @@ const RIC_LEN: usize = 21 * 3;
 /// The root-relative positions of both shoulders, elbows and wrists (joints 16..=21; the
 /// root has no `ric` entry, so joint j sits at `RIC_START + 3 * (j - 1)`).
 const ARM_RIC: std::ops::Range<usize> = RIC_START + 3 * 15..RIC_START + RIC_LEN;
+/// The root-relative positions of joints 4 to 11: both knees, ankles and feet, and the two
+/// spine joints SMPL numbers between them (one contiguous range).
+const LEG_RIC: std::ops::Range<usize> = RIC_START + 3 * 3..RIC_START + 3 * 11;
 
 /// A 1-D convolution computed as unfold + matmul. candle 0.11's CPU conv1d backward feeds a
 /// transposed (non-contiguous) gradient as the kernel of its weight-gradient convolution and
@@ -184,6 +187,7 @@ fn running_error(out: &Tensor, x: &Tensor, channels: Range<usize>) -> candle_cor
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct ExtraTerms {
     pub arm: f64,
+    pub leg: f64,
     pub heading: f64,
     pub root_path: f64,
 }
@@ -293,7 +297,7 @@ impl TrainableVqVae {
             .argmin(1)
     }
 
-    /// `terms` scales the extra terms on the arm joints' positions, the drifting heading and
+    /// `terms` scales the extra terms on the arm and leg joints' positions, the drifting heading and
     /// the drifting root path (see [`super::VqTrainOptions`]); they apply to human features
     /// only.
     pub(super) fn forward(&self, x: &Tensor, terms: &ExtraTerms) -> candle_core::Result<Forward> {
@@ -312,6 +316,10 @@ impl TrainableVqVae {
         if terms.arm > 0.0 && human {
             let arm = |m: &Tensor| m.narrow(2, ARM_RIC.start, ARM_RIC.len());
             total = (total + (smooth_l1(&(arm(&out)? - arm(x)?)?)? * terms.arm)?)?;
+        }
+        if terms.leg > 0.0 && human {
+            let leg = |m: &Tensor| m.narrow(2, LEG_RIC.start, LEG_RIC.len());
+            total = (total + (smooth_l1(&(leg(&out)? - leg(x)?)?)? * terms.leg)?)?;
         }
         if terms.heading > 0.0 && human {
             total = (total + (running_error(&out, x, YAW_VELOCITY)? * terms.heading)?)?;
