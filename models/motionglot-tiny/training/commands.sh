@@ -278,3 +278,6 @@ mv eval-val.json eval-val-v2.10.json && mv eval-val.md eval-val-v2.10.md
 motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+# The same evaluation with another sampling seed, f32 against q8_0 (quick: no goals, no MMod).
+motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --goal-cells 0 --mmod-samples 0 --out-json eval-test-seed-1-quick.json --out-md eval-test-seed-1-quick.md
+motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --dtype q8_0 --goal-cells 0 --mmod-samples 0 --out-json eval-test-q8_0-seed-1-quick.json --out-md eval-test-q8_0-seed-1-quick.md
