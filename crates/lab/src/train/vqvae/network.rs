@@ -183,6 +183,12 @@ fn running_error(out: &Tensor, x: &Tensor, channels: Range<usize>) -> candle_cor
     smooth_l1(&(of(out)? - of(x)?)?.cumsum(1)?)
 }
 
+/// Smooth L1 of the decoded against the real values of `channels` (joint positions).
+fn position_error(out: &Tensor, x: &Tensor, channels: Range<usize>) -> candle_core::Result<Tensor> {
+    let of = |m: &Tensor| m.narrow(2, channels.start, channels.len());
+    smooth_l1(&(of(out)? - of(x)?)?)
+}
+
 /// Weights of the objective's terms beyond T2M-GPT's (0: off).
 #[derive(Debug, Clone, Copy, Default)]
 pub(super) struct ExtraTerms {
@@ -297,9 +303,9 @@ impl TrainableVqVae {
             .argmin(1)
     }
 
-    /// `terms` scales the extra terms on the arm and leg joints' positions, the drifting heading and
-    /// the drifting root path (see [`super::VqTrainOptions`]); they apply to human features
-    /// only.
+    /// `terms` scales the extra terms on the arm and leg joints' positions, the drifting
+    /// heading and the drifting root path (see [`super::VqTrainOptions`]); they apply to human
+    /// features only.
     pub(super) fn forward(&self, x: &Tensor, terms: &ExtraTerms) -> candle_core::Result<Forward> {
         let z = self.encode(x)?;
         let (b, t, c) = z.dims3()?;
@@ -313,13 +319,10 @@ impl TrainableVqVae {
         let vel = self.velocity_loss(&out, x)?;
         let mut total = ((&recon + (&vel * VEL_WEIGHT)?)? + (&commit * COMMIT_BETA)?)?;
         let human = self.cfg.input_dim >= RIC_START + RIC_LEN;
-        if terms.arm > 0.0 && human {
-            let arm = |m: &Tensor| m.narrow(2, ARM_RIC.start, ARM_RIC.len());
-            total = (total + (smooth_l1(&(arm(&out)? - arm(x)?)?)? * terms.arm)?)?;
-        }
-        if terms.leg > 0.0 && human {
-            let leg = |m: &Tensor| m.narrow(2, LEG_RIC.start, LEG_RIC.len());
-            total = (total + (smooth_l1(&(leg(&out)? - leg(x)?)?)? * terms.leg)?)?;
+        for (weight, joints) in [(terms.arm, ARM_RIC), (terms.leg, LEG_RIC)] {
+            if weight > 0.0 && human {
+                total = (total + (position_error(&out, x, joints)? * weight)?)?;
+            }
         }
         if terms.heading > 0.0 && human {
             total = (total + (running_error(&out, x, YAW_VELOCITY)? * terms.heading)?)?;
