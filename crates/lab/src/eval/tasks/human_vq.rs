@@ -163,37 +163,34 @@ fn turns_around(sample: &HumanSample, real: &[Pose], recon: &[Pose]) -> Vec<(f32
         .collect()
 }
 
+/// The mean of `value` over the (real, reconstructed) pairs; None for none.
+fn mean_of(pairs: &[(f32, f32)], value: fn(&(f32, f32)) -> f32) -> Option<f64> {
+    let n = pairs.len();
+    (n > 0).then(|| pairs.iter().map(|p| f64::from(value(p))).sum::<f64>() / n as f64)
+}
+
+/// The % of the pairs that pass `test`; None for none.
+fn share_of(pairs: &[(f32, f32)], test: fn(&(f32, f32)) -> bool) -> Option<f64> {
+    let n = pairs.len();
+    (n > 0).then(|| 100.0 * pairs.iter().filter(|p| test(p)).count() as f64 / n as f64)
+}
+
 fn summarise_turns(turns: &[(f32, f32)]) -> TurnAmounts {
-    let n = turns.len();
-    let mean = |f: &dyn Fn(&(f32, f32)) -> f32| {
-        (n > 0).then(|| turns.iter().map(|t| f64::from(f(t))).sum::<f64>() / n as f64)
-    };
-    let within = turns
-        .iter()
-        .filter(|(real, recon)| (recon - real).abs() <= real.abs() / 3.0)
-        .count();
     TurnAmounts {
-        turns: n,
-        real_mean_rad: mean(&|t| t.0.abs()),
-        reconstructed_mean_error_rad: mean(&|t| (t.1 - t.0).abs()),
-        reconstructed_within_a_third: (n > 0).then(|| 100.0 * within as f64 / n as f64),
+        turns: turns.len(),
+        real_mean_rad: mean_of(turns, |t| t.0.abs()),
+        reconstructed_mean_error_rad: mean_of(turns, |t| (t.1 - t.0).abs()),
+        reconstructed_within_a_third: share_of(turns, |t| (t.1 - t.0).abs() <= t.0.abs() / 3.0),
     }
 }
 
 fn summarise_waves(waves: &[(f32, f32)]) -> WaveHeights {
-    let n = waves.len();
-    let mean = |f: fn(&(f32, f32)) -> f32| {
-        (n > 0).then(|| waves.iter().map(|w| f64::from(f(w))).sum::<f64>() / n as f64)
-    };
-    let above = |f: fn(&(f32, f32)) -> f32| {
-        (n > 0).then(|| 100.0 * waves.iter().filter(|w| f(w) > 0.0).count() as f64 / n as f64)
-    };
     WaveHeights {
-        waves: n,
-        real_peak_above_shoulder_m: mean(|w| w.0),
-        reconstructed_peak_above_shoulder_m: mean(|w| w.1),
-        real_above_shoulder: above(|w| w.0),
-        reconstructed_above_shoulder: above(|w| w.1),
+        waves: waves.len(),
+        real_peak_above_shoulder_m: mean_of(waves, |w| w.0),
+        reconstructed_peak_above_shoulder_m: mean_of(waves, |w| w.1),
+        real_above_shoulder: share_of(waves, |w| w.0 > 0.0),
+        reconstructed_above_shoulder: share_of(waves, |w| w.1 > 0.0),
     }
 }
 
