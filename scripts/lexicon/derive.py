@@ -392,6 +392,9 @@ def thesaurus(wordnet, vader, words, moods, grammar):
                 for key in forms.spellings(word, pos, form):
                     table.setdefault(key, []).extend(s for s in spelled if s != key)
 
+    for phrase_to, directions in directions_as_places(wordnet, words).items():
+        table.setdefault(phrase_to, []).extend(directions)
+
     lines = ["word\tcandidates"]
     for word in sorted(table):
         if not re.fullmatch(r"[a-z]+([ '-][a-z]+)*", word):
@@ -400,6 +403,28 @@ def thesaurus(wordnet, vader, words, moods, grammar):
         if unique:
             lines.append(f"{word}\t{','.join(unique)}")
     return lines
+
+
+def directions_as_places(wordnet, words):
+    """"to the rear" -> "back": a noun that shares a frequent sense with a direction of the
+    tables, as the place a phrase goes to. Only the whole phrase is a row: the noun alone
+    would carry the direction into the noun's other words ("rear" is also "nurture")."""
+    directions = {w for group, w, _ in words if group.startswith("dir.")}
+
+    def frequent(word):
+        return set(wordnet.index["n"].get(word.replace(" ", "_"), [])[:THESAURUS_SENSES])
+
+    places = {}
+    for lemma, offsets in wordnet.index["n"].items():
+        noun = phrase(lemma)
+        if noun in directions or noun in FUNCTION_WORDS:
+            continue
+        for offset in offsets[:THESAURUS_SENSES]:
+            for word in wordnet.synset("n", offset)[0]:
+                direction = phrase(word).lower()
+                if direction in directions and offset in frequent(direction):
+                    places.setdefault(f"to the {noun}", []).append(direction)
+    return places
 
 
 class Inflections:

@@ -99,6 +99,11 @@ pub struct EvalArgs {
     /// it, the program, and what its sample did at each step (to see where it fails).
     #[arg(long)]
     out_robot_samples: Option<PathBuf>,
+    /// Also write one JSON line per text-to-human and Q&A prompt here: the text, how the
+    /// model read it, its actions, and how the classifier read the generated motion, the real
+    /// one and the real one through the human VQ-VAE.
+    #[arg(long)]
+    out_human_samples: Option<PathBuf>,
     /// No progress on stderr.
     #[arg(long)]
     quiet: bool,
@@ -178,6 +183,11 @@ fn execute(args: EvalArgs, out: &mut impl Write) -> anyhow::Result<()> {
     if let Some(path) = &args.out_robot_samples {
         motionglot_lab::data::write_records(path, &report.text_to_robot.per_prompt)?;
     }
+    if let Some(path) = &args.out_human_samples {
+        let prompts = [&report.text_to_human.per_prompt, &report.qa.per_prompt];
+        let records: Vec<_> = prompts.into_iter().flatten().collect();
+        motionglot_lab::data::write_records(path, &records)?;
+    }
     serde_json::to_writer(&mut *out, &report)?;
     writeln!(out)?;
     out.flush()?;
@@ -220,9 +230,10 @@ mod tests {
         motionglot_lab::data::build_dataset(&options, &data, false).unwrap();
         let (json, md) = (dir.path().join("r.json"), dir.path().join("r.md"));
         let robot_samples = dir.path().join("robot.jsonl");
+        let human_samples = dir.path().join("human.jsonl");
         let s = |p: &std::path::Path| p.to_str().unwrap().to_owned();
         let (b, d, j, m) = (s(&bundle), s(&data), s(&json), s(&md));
-        let r = s(&robot_samples);
+        let (r, h) = (s(&robot_samples), s(&human_samples));
         let args = parse(&[
             "--bundle",
             &b,
@@ -248,6 +259,8 @@ mod tests {
             &m,
             "--out-robot-samples",
             &r,
+            "--out-human-samples",
+            &h,
             "--quiet",
         ]);
         let mut stdout = Vec::new();
@@ -285,11 +298,7 @@ mod tests {
         assert!(markdown.contains("| Text → robot | Direction adherence % ↑ |"));
         // One line per prompt, each with its program and either a judged sample or an error;
         // the report's adherence counts the lines whose sample follows.
-        let lines: Vec<serde_json::Value> = std::fs::read_to_string(&robot_samples)
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
+        let lines = read_lines(&robot_samples);
         assert_eq!(lines.len(), 2);
         let mut follows = 0;
         for line in &lines {
@@ -307,6 +316,30 @@ mod tests {
             .as_f64()
             .unwrap();
         assert!((adherence - 50.0 * follows as f64).abs() < 1e-9);
+        // Text-to-human prompts, then questions; each task's accuracy counts its lines whose
+        // generated motion was read right.
+        let lines = read_lines(&human_samples);
+        assert_eq!(lines.len(), 4);
+        for (task, lines) in [("text_to_human", &lines[..2]), ("qa", &lines[2..])] {
+            let correct = lines
+                .iter()
+                .filter(|l| l["generated_correct"].as_bool().unwrap())
+                .count();
+            for line in lines {
+                assert!(!line["actions"].as_array().unwrap().is_empty());
+                assert!(line["generated_top_class"].is_string() || line["error"].is_string());
+            }
+            let accuracy = report[task]["accuracy"].as_f64().unwrap();
+            assert!((accuracy - 50.0 * correct as f64).abs() < 1e-9, "{task}");
+        }
+    }
+
+    fn read_lines(path: &std::path::Path) -> Vec<serde_json::Value> {
+        std::fs::read_to_string(path)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
     }
 
     #[test]

@@ -281,3 +281,17 @@ motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.
 # The same evaluation with another sampling seed, f32 against q8_0 (quick: no goals, no MMod).
 motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --goal-cells 0 --mmod-samples 0 --out-json eval-test-seed-1-quick.json --out-md eval-test-seed-1-quick.md
 motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --dtype q8_0 --goal-cells 0 --mmod-samples 0 --out-json eval-test-q8_0-seed-1-quick.json --out-md eval-test-q8_0-seed-1-quick.md
+
+# 2026-12-22: the synonyms read "to the rear" as "back" (a direction as the place a phrase goes
+# to; the weights unchanged). The thesaurus is derived again (crates/lab/data/lexicon/README.md:
+# wordnet-base, vaderSentiment 3.3.2), the bundle's synonyms.tsv rewritten from the full set's
+# texts, the test split evaluated again (eval-test-v2.11.* is the run before).
+python3 scripts/lexicon/derive.py /usr/share/wordnet \
+  /tmp/vader/lib/python3*/site-packages/vaderSentiment/vader_lexicon.txt \
+  crates/lab/data/lexicon/grammar-words.txt crates/lab/data/lexicon
+cargo build --release
+motionglot train synonyms --bundle models/motionglot-tiny --data data-full
+mv eval-test.json eval-test-v2.11.json && mv eval-test.md eval-test-v2.11.md
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md \
+  --out-robot-samples robot-samples.jsonl
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md

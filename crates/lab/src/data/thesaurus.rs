@@ -150,6 +150,17 @@ mod tests {
     }
 
     #[test]
+    fn a_direction_is_the_place_a_phrase_goes_to() {
+        let synonyms = synonyms_for(&texts(&["step back, then raise the arms"]));
+        assert_eq!(synonyms.get("to the rear"), Some("back"));
+        // The noun alone carries no direction, nor into the words of the verb "rear".
+        assert_eq!(synonyms.get("rear"), None);
+        assert_eq!(synonyms.get("nurture"), None);
+        let read = synonyms.rewrite("go to the rear 2 m");
+        assert_eq!(read.text, "go back 2 m");
+    }
+
+    #[test]
     fn compounds_are_read_in_the_corpus_spelling() {
         let synonyms = synonyms_for(&texts(&[
             "sidestep to the side, then step back",

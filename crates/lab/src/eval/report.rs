@@ -309,6 +309,29 @@ pub struct HumanReport {
     pub mmod: Option<f64>,
     pub mmod_prompts: usize,
     pub mmod_samples: usize,
+    /// What each prompt asked and how its motion was read, for `eval --out-human-samples`;
+    /// not in the report itself.
+    #[serde(skip)]
+    pub per_prompt: Vec<HumanPromptResult>,
+}
+
+/// One text-to-human or Q&A prompt: its actions and how the classifier read the generated
+/// motion, the real one and the real one through the human VQ-VAE.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HumanPromptResult {
+    pub id: String,
+    pub text: String,
+    /// The text after the bundle's synonyms (the same as `text` when none applied).
+    pub read_as: String,
+    /// What makes the prompt novel: `composition:<first>><second>`, `template:<id>`.
+    pub held_out: Vec<String>,
+    pub actions: Vec<String>,
+    /// The class the classifier scores highest on the generated motion (None: no motion).
+    pub generated_top_class: Option<String>,
+    pub generated_correct: bool,
+    pub real_correct: bool,
+    pub round_trip_correct: bool,
+    pub error: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]

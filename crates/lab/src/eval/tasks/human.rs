@@ -12,12 +12,15 @@ use crate::eval::classifier::{
 };
 use crate::eval::data::spread_indices;
 use crate::eval::metrics::{fid, mmod};
-use crate::eval::report::{AccuracyGroup, ActionAccuracy, HumanReport};
+use crate::eval::report::{AccuracyGroup, ActionAccuracy, HumanPromptResult, HumanReport};
 use crate::eval::runner::{Job, Outcome, Prompt, Sample};
 use crate::eval::{phase_seed, Context, EvalData, EvalError, Phase};
 
 pub(in crate::eval) struct HumanPrompt<'a> {
+    id: &'a str,
     text: String,
+    /// What makes the sample novel (`template:<id>`, `composition:<first>><second>`).
+    held_out: &'a [String],
     /// The text uses a test-only phrasing (a synonym never seen in training).
     novel_phrasing: bool,
     /// A question about a situation no training question describes (Q&A only).
@@ -39,7 +42,9 @@ pub(in crate::eval) fn text_to_human_prompts(
             let s = &data.human[i];
             let caption = s.captions.first();
             HumanPrompt {
+                id: &s.id,
                 text: caption.map(|c| c.text.clone()).unwrap_or_default(),
+                held_out: &s.held_out,
                 novel_phrasing: caption
                     .is_some_and(|c| uses_held_out_phrasing(&c.templates, &held_out)),
                 novel_situation: false,
@@ -61,7 +66,9 @@ pub(in crate::eval) fn question_prompts(
         .map(|i| {
             let s = &data.questions[i];
             HumanPrompt {
+                id: &s.id,
                 text: s.question.clone(),
+                held_out: &s.held_out,
                 novel_phrasing: uses_held_out_phrasing(&s.templates, &held_out),
                 novel_situation: s
                     .held_out
@@ -315,5 +322,41 @@ pub(in crate::eval) fn human_task(
         mmod: mmod(&groups),
         mmod_prompts,
         mmod_samples: cx.options.mmod_samples,
+        per_prompt: per_prompt_results(cx, prompts, &outcomes, &generated, &real, &round_trip),
     })
+}
+
+fn per_prompt_results(
+    cx: &Context,
+    prompts: &[HumanPrompt],
+    outcomes: &[Outcome],
+    generated: &Judged,
+    real: &Judged,
+    round_trip: &Judged,
+) -> Vec<HumanPromptResult> {
+    let top_of: std::collections::HashMap<usize, usize> =
+        generated.top_class.iter().copied().collect();
+    prompts
+        .iter()
+        .zip(outcomes)
+        .enumerate()
+        .map(|(i, (p, outcome))| HumanPromptResult {
+            id: p.id.to_owned(),
+            read_as: cx.bundle.synonyms.rewrite(&p.text).text,
+            text: p.text.clone(),
+            held_out: p.held_out.to_vec(),
+            actions: p
+                .labels
+                .iter()
+                .map(|&c| ActionKind::ALL[c].label().to_owned())
+                .collect(),
+            generated_top_class: top_of
+                .get(&i)
+                .map(|&c| ActionKind::ALL[c].label().to_owned()),
+            generated_correct: generated.correct.contains(&i),
+            real_correct: real.correct.contains(&i),
+            round_trip_correct: round_trip.correct.contains(&i),
+            error: outcome.as_ref().err().cloned(),
+        })
+        .collect()
 }
