@@ -1115,6 +1115,7 @@ components:
       - goal_grid
       - gpt
       - synonyms
+      - known_words
       - split_clauses
       properties:
         name:
@@ -1154,6 +1155,13 @@ components:
             synonym it read (the bundle's `synonyms.tsv`; responses list the replacements in
             `stats.replaced_words`).
           minimum: 0
+        known_words:
+          type: integer
+          description: |-
+            Words of the model's training texts (the bundle's `known_words.txt`); a word of a text
+            prompt that is none of them, nor a form of one, and has no synonym is left out (0: no
+            list, every word is read).
+          minimum: 0
         split_clauses:
           type: boolean
           description: |-
@@ -1189,7 +1197,9 @@ components:
           description: As written in the request.
         read_as:
           type: string
-          description: What the model read instead.
+          description: |-
+            What the model read instead; empty when the word was left out (one the model never
+            read, with no synonym).
     RequestStats:
       type: object
       required:
@@ -1217,7 +1227,8 @@ components:
             $ref: '#/components/schemas/ReplacedWord'
           description: |-
             Words of the text that the model never read in training, each replaced by a synonym
-            that it did read (the bundle's `synonyms.tsv`), in the order they occur.
+            that it did read (the bundle's `synonyms.tsv`) or, without one, left out (`read_as`
+            empty; the bundle's `known_words.txt`), in the order they occur.
         best_of:
           type: integer
           description: |-

@@ -437,3 +437,43 @@ fn a_wave_raises_the_named_hand_above_the_shoulder() {
         );
     }
 }
+
+#[test]
+fn words_the_model_never_read_and_has_no_synonym_for_are_left_out() {
+    // "helps" is in no training text and has no synonym among them: read, its pieces end like
+    // "hops" and "leaps"; the bundle's known_words.txt leaves it out, as it does "whilst" and
+    // "humming" here.
+    let answer = generate(&[
+        "--task",
+        "answer",
+        "--text",
+        "Which motion helps a person greet a friend across the street?",
+        "--seed",
+        "1",
+    ]);
+    let left_out = |out: &Value| -> Vec<String> {
+        out["replaced_words"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["read_as"] == "")
+            .map(|r| r["word"].as_str().unwrap().to_owned())
+            .collect()
+    };
+    assert!(left_out(&answer).contains(&"helps".to_owned()), "{answer}");
+    let out = generate(&[
+        "--task",
+        "robot",
+        "--text",
+        "walk back two meters whilst humming",
+        "--seed",
+        "31",
+        "-n",
+        "8",
+    ]);
+    assert_eq!(left_out(&out), ["whilst", "humming"]);
+    let n = passing(&out["samples"], |s| {
+        s["end_pose"]["x"].as_f64().unwrap() < -0.3
+    });
+    assert!(n >= 6, "went backward in {n} of 8 samples");
+}

@@ -25,7 +25,8 @@ pub struct EvalArgs {
     /// How the GPT's weights are stored while evaluating (compare a fast mode with f32).
     #[arg(long, value_enum, default_value = "f32")]
     dtype: super::WeightDtype,
-    /// Read text prompts as written, without the bundle's synonyms.tsv: the model alone.
+    /// Read text prompts as written, without the bundle's synonyms.tsv and known_words.txt:
+    /// the model alone.
     #[arg(long)]
     no_synonyms: bool,
     /// How text-to-robot and text-to-human texts that chain clauses are answered: as the

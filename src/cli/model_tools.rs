@@ -311,7 +311,8 @@ pub struct GenerateArgs {
     /// Include the raw 263-d features of human motions.
     #[arg(long)]
     include_features: bool,
-    /// Read the text as written, without the bundle's synonyms.tsv (the model alone).
+    /// Read the text as written, without the bundle's synonyms.tsv and known_words.txt (the
+    /// model alone).
     #[arg(long)]
     no_synonyms: bool,
     /// Text to robot or human motion: answer a text that chains clauses ("walk forward, then

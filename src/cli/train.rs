@@ -36,8 +36,9 @@ pub enum TrainCommand {
     /// followed by copies of itself with zero output projections), to train on with
     /// `train gpt --init-from`.
     Grow(GrowArgs),
-    /// Write a bundle's synonyms.tsv: the thesaurus words its training texts never use, each
-    /// with a synonym they do use (text prompts are rewritten with it).
+    /// Write a bundle's synonyms.tsv (the thesaurus words its training texts never use, each
+    /// with a synonym they do use: text prompts are rewritten with it) and known_words.txt
+    /// (the words of those texts: other words without a synonym are left out of prompts).
     Synonyms(SynonymsArgs),
 }
 
@@ -251,8 +252,8 @@ pub struct ExportArgs {
     name: Option<String>,
     #[arg(long)]
     description: Option<String>,
-    /// The dataset the GPT was trained on: also writes the bundle's synonyms.tsv (as `train
-    /// synonyms` does).
+    /// The dataset the GPT was trained on: also writes the bundle's synonyms.tsv and
+    /// known_words.txt (as `train synonyms` does).
     #[arg(long)]
     data: Option<PathBuf>,
 }
@@ -264,8 +265,12 @@ pub fn run(command: TrainCommand) -> anyhow::Result<()> {
         TrainCommand::Export(args) => export(args),
         TrainCommand::Grow(args) => grow(args),
         TrainCommand::Synonyms(args) => {
-            let count = write_synonyms(&args.bundle, &args.data)?;
-            print_json(&serde_json::json!({ "bundle": args.bundle, "synonyms": count }))
+            let (synonyms, known_words) = write_synonyms(&args.bundle, &args.data)?;
+            print_json(&serde_json::json!({
+                "bundle": args.bundle,
+                "synonyms": synonyms,
+                "known_words": known_words,
+            }))
         }
     }
 }
@@ -510,11 +515,14 @@ fn grow(args: GrowArgs) -> anyhow::Result<()> {
         motionglot_lab::train::grow::deepen(&parts.gpt, &parts.config.gpt, args.n_layer)?;
     (parts.gpt, parts.config.gpt) = (gpt, grown);
     let written = parts.write(&args.out)?;
-    // A bundle's synonym table goes with it: the grown model should read prompts as it did.
-    let synonyms = args.checkpoint.join(bundle::SYNONYMS_FILE);
-    if synonyms.is_file() {
-        std::fs::copy(&synonyms, args.out.join(bundle::SYNONYMS_FILE))
-            .with_context(|| format!("copying {}", synonyms.display()))?;
+    // A bundle's synonyms and known words go with it: the grown model should read prompts as
+    // it did.
+    for file in [bundle::SYNONYMS_FILE, bundle::KNOWN_WORDS_FILE] {
+        let from = args.checkpoint.join(file);
+        if from.is_file() {
+            std::fs::copy(&from, args.out.join(file))
+                .with_context(|| format!("copying {}", from.display()))?;
+        }
     }
     print_json(&serde_json::json!({
         "bundle": args.out,
@@ -533,9 +541,12 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
         parts.config.description = description;
     }
     let written = parts.write(&args.out)?;
-    let synonyms = match &args.data {
-        Some(data) => Some(write_synonyms(&args.out, data)?),
-        None => None,
+    let (synonyms, known_words) = match &args.data {
+        Some(data) => {
+            let (synonyms, known) = write_synonyms(&args.out, data)?;
+            (Some(synonyms), Some(known))
+        }
+        None => (None, None),
     };
     print_json(&serde_json::json!({
         "bundle": args.out,
@@ -543,24 +554,37 @@ fn export(args: ExportArgs) -> anyhow::Result<()> {
         "vocab_size": written.config.gpt.vocab_size,
         "bytes": written.size_on_disk(),
         "synonyms": synonyms,
+        "known_words": known_words,
     }))
 }
 
-/// Writes `bundle`'s synonyms.tsv for the train texts of `data`, checks that the bundle loads
-/// with it, and returns the number of entries.
-fn write_synonyms(bundle_dir: &Path, data: &Path) -> anyhow::Result<usize> {
+/// Writes `bundle`'s synonyms.tsv and known_words.txt for the train texts of `data`, checks
+/// that they read back as written, and returns the number of entries of each.
+fn write_synonyms(bundle_dir: &Path, data: &Path) -> anyhow::Result<(usize, usize)> {
+    use motionglot_core::model::synonyms::{KnownWords, Synonyms};
     let config = bundle::read_config(&bundle_dir.join(bundle::CONFIG_FILE))?;
     let texts = corpus_texts(data, &config.prefixes)?;
     let synonyms = motionglot_lab::data::thesaurus::synonyms_for(&texts);
+    let known = KnownWords::from_texts(texts.iter().map(String::as_str));
     let path = bundle_dir.join(bundle::SYNONYMS_FILE);
     std::fs::write(&path, synonyms.to_tsv())
         .with_context(|| format!("writing {}", path.display()))?;
-    let loaded = motionglot_core::model::synonyms::Synonyms::read(&path)
-        .with_context(|| format!("reading back {}", path.display()))?;
+    let loaded =
+        Synonyms::read(&path).with_context(|| format!("reading back {}", path.display()))?;
     anyhow::ensure!(
         loaded == synonyms,
         "{} does not read back as written",
         path.display()
     );
-    Ok(synonyms.len())
+    let path = bundle_dir.join(bundle::KNOWN_WORDS_FILE);
+    std::fs::write(&path, known.to_text())
+        .with_context(|| format!("writing {}", path.display()))?;
+    let loaded =
+        KnownWords::read(&path).with_context(|| format!("reading back {}", path.display()))?;
+    anyhow::ensure!(
+        loaded == known,
+        "{} does not read back as written",
+        path.display()
+    );
+    Ok((synonyms.len(), known.len()))
 }

@@ -292,6 +292,14 @@ python3 scripts/lexicon/derive.py /usr/share/wordnet \
 cargo build --release
 motionglot train synonyms --bundle models/motionglot-tiny --data data-full
 mv eval-test.json eval-test-v2.11.json && mv eval-test.md eval-test-v2.11.md
-motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md \
-  --out-robot-samples robot-samples.jsonl
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+
+# 2026-12-22: the bundle's known_words.txt (words outside it without a synonym are left out of
+# prompts), written with synonyms.tsv by the same command; the test split evaluated again
+# (eval-test-v2.11-synonyms-2598.* is the run before), and the val split.
+motionglot train synonyms --bundle models/motionglot-tiny --data data-full
+mv eval-test.json eval-test-v2.11-synonyms-2598.json && mv eval-test.md eval-test-v2.11-synonyms-2598.md
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md

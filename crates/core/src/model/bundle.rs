@@ -9,6 +9,8 @@
 //!   vqvae_human.safetensors   T2M-GPT VQ-VAE weights (no `vqvae.` prefix) and
 //!   vqvae_robot.safetensors   `normalization.mean` / `normalization.std` [input_dim]
 //!   synonyms.tsv              optional: words outside the training texts -> words in them
+//!   known_words.txt           optional: the words of the training texts (others that have
+//!                             no synonym are left out of prompts)
 //! ```
 //! Loading checks every file and reports the file and the problem.
 
@@ -21,7 +23,7 @@ use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 
 use super::gpt2::{self, Gpt2, Weights};
-use super::synonyms::Synonyms;
+use super::synonyms::{KnownWords, Synonyms};
 use super::template::{TaskPrefixes, Template};
 use super::tokenizer::{check_layout, TextCodec};
 use super::vocabulary::VocabLayout;
@@ -34,6 +36,7 @@ pub const GPT_FILE: &str = "gpt2.safetensors";
 pub const HUMAN_VQVAE_FILE: &str = "vqvae_human.safetensors";
 pub const ROBOT_VQVAE_FILE: &str = "vqvae_robot.safetensors";
 pub const SYNONYMS_FILE: &str = "synonyms.tsv";
+pub const KNOWN_WORDS_FILE: &str = "known_words.txt";
 pub const MEAN_KEY: &str = "normalization.mean";
 pub const STD_KEY: &str = "normalization.std";
 pub const FORMAT_VERSION: u32 = 1;
@@ -300,7 +303,7 @@ impl ModelBundle {
         let robot =
             load_motion_tokenizer(&dir.join(ROBOT_VQVAE_FILE), &config.robot_vqvae, device)?;
         let template = Template::new(config.vocabulary.clone(), config.prefixes.clone());
-        let synonyms = load_synonyms(&dir.join(SYNONYMS_FILE))?;
+        let synonyms = load_synonyms(dir)?;
         Ok(Self {
             dir: dir.to_path_buf(),
             config,
@@ -322,6 +325,7 @@ impl ModelBundle {
             HUMAN_VQVAE_FILE,
             ROBOT_VQVAE_FILE,
             SYNONYMS_FILE,
+            KNOWN_WORDS_FILE,
         ]
         .iter()
         .filter_map(|f| std::fs::metadata(self.dir.join(f)).ok())
@@ -330,11 +334,19 @@ impl ModelBundle {
     }
 }
 
-fn load_synonyms(path: &Path) -> Result<Synonyms, BundleError> {
+fn load_synonyms(dir: &Path) -> Result<Synonyms, BundleError> {
+    let path = dir.join(SYNONYMS_FILE);
+    let synonyms = if path.exists() {
+        Synonyms::read(&path).map_err(|e| invalid(&path, e))?
+    } else {
+        Synonyms::default()
+    };
+    let path = dir.join(KNOWN_WORDS_FILE);
     if !path.exists() {
-        return Ok(Synonyms::default());
+        return Ok(synonyms);
     }
-    Synonyms::read(path).map_err(|e| invalid(path, e))
+    let known = KnownWords::read(&path).map_err(|e| invalid(&path, e))?;
+    Ok(synonyms.with_known_words(known))
 }
 
 fn require(path: &Path) -> Result<PathBuf, BundleError> {

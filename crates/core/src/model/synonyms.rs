@@ -6,8 +6,13 @@
 //! training texts whose meaning a word of them has (built from a thesaurus by the lab's `train
 //! synonyms`); text prompts are rewritten with it before they are tokenised. Words and phrases
 //! match whole and case-insensitively; a replacement keeps the first letter's case.
+//!
+//! A bundle may also carry `known_words.txt`, the words of its training texts. A word of a
+//! prompt that is neither one of them (nor a form of one: "curved" for "curve") nor replaced
+//! is left out: its sub-word pieces would otherwise be read for what they mean in the words the
+//! model did see ("helps" ends like "hops" and "leaps", and read as a jump).
 
-use std::collections::HashMap;
+use std::collections::{BTreeSet, HashMap, HashSet};
 use std::path::Path;
 
 /// The replacements of one bundle (empty when it has no `synonyms.tsv`).
@@ -16,13 +21,105 @@ pub struct Synonyms {
     replacements: HashMap<String, String>,
     /// Words in the longest phrase of the table.
     longest_phrase: usize,
+    /// The words the model read in training; when known, other words without a replacement
+    /// are left out of prompts.
+    known: Option<KnownWords>,
 }
 
-/// A replaced word or phrase of a prompt.
+/// A replaced word or phrase of a prompt; `read_as` is empty for a word left out.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Replacement {
     pub word: String,
     pub read_as: String,
+}
+
+/// The words of a model's training texts, and their stems (a form of a known word is known:
+/// its pieces mean what the word's do).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct KnownWords {
+    words: BTreeSet<String>,
+    stems: HashSet<String>,
+}
+
+impl KnownWords {
+    /// The words of `texts` (see [`words`]), lower-cased.
+    pub fn from_texts<'a>(texts: impl IntoIterator<Item = &'a str>) -> Self {
+        let mut words = BTreeSet::new();
+        for text in texts {
+            words.extend(self::words(text).map(|(s, e)| text[s..e].to_lowercase()));
+        }
+        Self::from_words(words)
+    }
+
+    fn from_words(words: BTreeSet<String>) -> Self {
+        let stems = words.iter().map(|w| stem(w)).collect();
+        Self { words, stems }
+    }
+
+    /// One word per line, as `to_text` writes them.
+    pub fn parse(text: &str) -> Result<Self, SynonymsError> {
+        let mut words = BTreeSet::new();
+        for (i, line) in text.lines().enumerate() {
+            let word = line.trim();
+            if word.is_empty() {
+                continue;
+            }
+            let mut spans = self::words(word);
+            if spans.next() != Some((0, word.len())) || spans.next().is_some() {
+                return Err(SynonymsError::Line {
+                    line: i + 1,
+                    problem: format!("{word:?} is not one word"),
+                });
+            }
+            words.insert(word.to_lowercase());
+        }
+        Ok(Self::from_words(words))
+    }
+
+    pub fn read(path: &Path) -> Result<Self, SynonymsError> {
+        Self::parse(&std::fs::read_to_string(path)?)
+    }
+
+    pub fn to_text(&self) -> String {
+        self.words.iter().map(|w| format!("{w}\n")).collect()
+    }
+
+    pub fn len(&self) -> usize {
+        self.words.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.words.is_empty()
+    }
+
+    /// `word` or a form of it is a known word (case-insensitive).
+    pub fn knows(&self, word: &str) -> bool {
+        let word = word.to_lowercase();
+        self.words.contains(&word) || self.stems.contains(&stem(&word))
+    }
+}
+
+/// A crude English stem: one inflectional suffix off ("-ies" as "-y"), a final doubled
+/// consonant single, then a final "e", so that "curved", "curves" and "curve" meet, and
+/// "hopping" and "hops"; at least three letters stay.
+fn stem(word: &str) -> String {
+    let mut stem: Vec<char> = word.chars().collect();
+    for (suffix, replacement) in [("ies", "y"), ("ing", ""), ("ed", ""), ("es", ""), ("s", "")] {
+        if let Some(base) = word.strip_suffix(suffix) {
+            if base.chars().count() >= 3 {
+                stem = base.chars().chain(replacement.chars()).collect();
+                break;
+            }
+        }
+    }
+    let n = stem.len();
+    if n > 3 && stem[n - 1] == stem[n - 2] && !"aeiou".contains(stem[n - 1]) {
+        stem.pop();
+    }
+    if stem.len() > 3 && stem.last() == Some(&'e') {
+        stem.pop();
+    }
+    stem.into_iter().collect()
 }
 
 /// A prompt after replacement.
@@ -82,6 +179,19 @@ impl Synonyms {
         Self::parse(&std::fs::read_to_string(path)?)
     }
 
+    /// The same table, leaving out of prompts the words outside `known` that it has no
+    /// replacement for.
+    pub fn with_known_words(self, known: KnownWords) -> Self {
+        Self {
+            known: Some(known),
+            ..self
+        }
+    }
+
+    pub fn known_words(&self) -> Option<&KnownWords> {
+        self.known.as_ref()
+    }
+
     /// The table as `synonyms.tsv`, sorted.
     pub fn to_tsv(&self) -> String {
         let mut lines: Vec<String> = self
@@ -105,9 +215,17 @@ impl Synonyms {
         self.replacements.get(&normalise(word)).map(String::as_str)
     }
 
-    /// `text` with every word or phrase of the table replaced, longest phrase first.
+    /// `text` with every word or phrase of the table replaced, longest phrase first, and the
+    /// words outside the known words left out (unless none of its words is known: a text in
+    /// words the model never read is read as written).
     pub fn rewrite(&self, text: &str) -> Rewritten {
         let spans: Vec<(usize, usize)> = words(text).collect();
+        let leave_out = self.known.as_ref().filter(|known| {
+            spans.iter().any(|&(s, e)| {
+                let word = &text[s..e];
+                known.knows(word) || self.replacements.contains_key(&normalise(word))
+            })
+        });
         let mut out = String::with_capacity(text.len());
         let mut replacements = Vec::new();
         let mut copied = 0;
@@ -122,6 +240,22 @@ impl Synonyms {
                     self.replacements.get(&key).map(|r| (n, start, end, r))
                 });
             let Some((n, start, end, read_as)) = found else {
+                let (start, end) = spans[i];
+                let word = &text[start..end];
+                if leave_out.is_some_and(|known| !known.knows(word)) {
+                    out.push_str(&text[copied..start]);
+                    // One space goes with the word: before it, or else after it.
+                    copied = if out.ends_with(' ') {
+                        out.pop();
+                        end
+                    } else {
+                        end + usize::from(text[end..].starts_with(' '))
+                    };
+                    replacements.push(Replacement {
+                        word: word.to_string(),
+                        read_as: String::new(),
+                    });
+                }
                 i += 1;
                 continue;
             };
@@ -307,6 +441,47 @@ mod tests {
             assert_eq!(r.text, text);
             assert!(r.replacements.is_empty());
         }
+    }
+
+    #[test]
+    fn words_the_model_never_read_are_left_out() {
+        let known = KnownWords::from_texts(["a person hops, then walks along a curve."]);
+        let t = table().with_known_words(known);
+        let r = t.rewrite("Which person helps, then walks rearward along a curved path?");
+        assert_eq!(r.text, "person, then walks backward along a curved?");
+        let left_out: Vec<&str> = r
+            .replacements
+            .iter()
+            .filter(|r| r.read_as.is_empty())
+            .map(|r| r.word.as_str())
+            .collect();
+        assert_eq!(left_out, ["Which", "helps", "path"]);
+        // Forms of known words are known; a text with no known word is read as written.
+        assert_eq!(t.rewrite("hopping a person").text, "hopping a person");
+        assert_eq!(t.rewrite("bonjour, ça va").text, "bonjour, ça va");
+        assert_eq!(t.rewrite("3 m").text, "3 m");
+    }
+
+    #[test]
+    fn stems_join_the_forms_of_a_word() {
+        for (a, b) in [
+            ("curved", "curve"),
+            ("hops", "hopping"),
+            ("hurries", "hurry"),
+            ("stopped", "stops"),
+        ] {
+            assert_eq!(stem(a), stem(b), "{a} {b}");
+        }
+        assert_ne!(stem("helps"), stem("hops"));
+        assert_eq!(stem("bees"), "bee");
+    }
+
+    #[test]
+    fn known_words_parse_what_they_write() {
+        let known = KnownWords::from_texts(["Walk back, then side-step!"]);
+        assert_eq!(known.to_text(), "back\nside-step\nthen\nwalk\n");
+        assert_eq!(KnownWords::parse(&known.to_text()).unwrap(), known);
+        assert!(KnownWords::parse("walk\ntwo words\n").is_err());
     }
 
     #[test]

@@ -39,6 +39,9 @@ pub struct Settings {
     pub sampling: String,
     /// Entries of the bundle's synonyms.tsv that text prompts were read with (0: as written).
     pub synonyms: usize,
+    /// Words of the bundle's known_words.txt: other words of text prompts that have no synonym
+    /// were left out (0: every word was read).
+    pub known_words: usize,
     /// Text-to-robot and text-to-human texts that chain clauses were answered clause by
     /// clause (the bundle's `split_clauses`).
     pub split_clauses: bool,
@@ -415,10 +418,13 @@ impl EvalReport {
             format!("sampling: {}", s.sampling),
             format!(
                 "text prompts: {}",
-                if s.synonyms == 0 {
-                    "as written (no synonyms)".to_owned()
-                } else {
-                    format!("read with the bundle's {} synonyms", s.synonyms)
+                match (s.synonyms, s.known_words) {
+                    (0, 0) => "as written (no synonyms)".to_owned(),
+                    (n, 0) => format!("read with the bundle's {n} synonyms"),
+                    (n, k) => format!(
+                        "read with the bundle's {n} synonyms, words outside its {k} known \
+                         words without one left out"
+                    ),
                 }
             ),
             format!(

@@ -372,7 +372,8 @@ impl From<output::CaptionSample> for CaptionSample {
 pub struct ReplacedWord {
     /// As written in the request.
     pub word: String,
-    /// What the model read instead.
+    /// What the model read instead; empty when the word was left out (one the model never
+    /// read, with no synonym).
     pub read_as: String,
 }
 
@@ -392,7 +393,8 @@ pub struct RequestStats {
     /// prompt budget (GET /v1/models' `limits.max_prompt_tokens`).
     pub prompt_truncated: bool,
     /// Words of the text that the model never read in training, each replaced by a synonym
-    /// that it did read (the bundle's `synonyms.tsv`), in the order they occur.
+    /// that it did read (the bundle's `synonyms.tsv`) or, without one, left out (`read_as`
+    /// empty; the bundle's `known_words.txt`), in the order they occur.
     pub replaced_words: Vec<ReplacedWord>,
     /// Candidates drawn per returned sample (`options.best_of`, held to 32 / `n` and to the
     /// server's batch); the token counts include every candidate.
@@ -502,6 +504,10 @@ pub struct ModelsResponse {
     /// synonym it read (the bundle's `synonyms.tsv`; responses list the replacements in
     /// `stats.replaced_words`).
     pub synonyms: usize,
+    /// Words of the model's training texts (the bundle's `known_words.txt`); a word of a text
+    /// prompt that is none of them, nor a form of one, and has no synonym is left out (0: no
+    /// list, every word is read).
+    pub known_words: usize,
     /// Text-to-robot and text-to-human texts that chain clauses are answered clause by clause
     /// unless a request's `options.split_clauses` says otherwise.
     pub split_clauses: bool,
