@@ -198,12 +198,15 @@ function statsText(response, started, firstChunk) {
   if (st.generated_tokens !== undefined) parts.push(`${st.generated_tokens} tokens generated`);
   parts.push(`round trip ${ms(performance.now() - started)}`);
   if (firstChunk !== null && firstChunk !== undefined) parts.push(`first frames after ${ms(firstChunk)}`);
-  const replaced = (st.replaced_words || []).map((r) => `"${r.word}" as "${r.read_as}"`);
+  const words = st.replaced_words || [];
+  const replaced = words.filter((r) => r.read_as).map((r) => `"${r.word}" as "${r.read_as}"`);
+  const left = words.filter((r) => !r.read_as).map((r) => `"${r.word}"`);
   const read = replaced.length ? ` The model read ${replaced.join(', ')} (words it never saw in training).` : '';
+  const skipped = left.length ? ` It left out ${left.join(', ')} (never seen in training, no synonym known).` : '';
   const clauses = (st.clauses || []).map((c) => `"${c}"`);
   const steps = clauses.length ? ` Answered clause by clause: ${clauses.join(', then ')}.` : '';
   const cut = st.prompt_truncated ? ' The text was cut to fit the prompt budget.' : '';
-  return `Done: ${parts.join(' · ')}.${read}${steps}${cut}`;
+  return `Done: ${parts.join(' · ')}.${read}${skipped}${steps}${cut}`;
 }
 
 // ------------------------------------------------------------------ robot tasks
