@@ -15,9 +15,10 @@ use std::collections::VecDeque;
 pub const MAX_CLAUSES: usize = 8;
 
 /// Sequence words that join two clauses, matched case-insensitively with their spaces (so
-/// that words containing them do not split), the longest match first. ", after " and ", and
-/// after " are how the bundle's synonyms read "subsequently", "later", "afterwards".
-const JOINERS: [&str; 26] = [
+/// that words containing them do not split), the longest match first. ", after ", ", and
+/// after " and " and after " are how the bundle's synonyms read "subsequently", "later",
+/// "afterwards".
+const JOINERS: [&str; 27] = [
     ", after ",
     ", after that ",
     ", after which ",
@@ -36,6 +37,7 @@ const JOINERS: [&str; 26] = [
     " after that ",
     " after which ",
     " afterwards ",
+    " and after ",
     " and after that ",
     " and afterwards ",
     " and finally ",
@@ -241,6 +243,10 @@ mod tests {
         assert_eq!(
             split_clauses("stop, and after that walk on, after turn left, subsequently sit"),
             ["stop", "walk on", "turn left", "sit"]
+        );
+        assert_eq!(
+            split_clauses("someone claps and after walks forward"),
+            ["someone claps", "someone walks forward"]
         );
     }
 
