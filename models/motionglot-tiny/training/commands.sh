@@ -303,3 +303,8 @@ mv eval-test.json eval-test-v2.11-synonyms-2598.json && mv eval-test.md eval-tes
 motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+# 2026-12-22: " and after " splits a chain too (the synonyms' reading of " and afterwards "); the
+# test split evaluated again (eval-test-v2.11-known-words.* is the run before).
+mv eval-test.json eval-test-v2.11-known-words.json && mv eval-test.md eval-test-v2.11-known-words.md
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
