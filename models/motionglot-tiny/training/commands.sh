@@ -308,3 +308,5 @@ motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.
 mv eval-test.json eval-test-v2.11-known-words.json && mv eval-test.md eval-test-v2.11-known-words.md
 motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --goal-cells 0 --mmod-samples 0 --out-json eval-test-seed-1-quick.json --out-md eval-test-seed-1-quick.md
+motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --dtype q8_0 --goal-cells 0 --mmod-samples 0 --out-json eval-test-q8_0-seed-1-quick.json --out-md eval-test-q8_0-seed-1-quick.md
