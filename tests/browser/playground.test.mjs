@@ -566,6 +566,22 @@ async function playgroundChecks(page, baseUrl, shots, authHeaders) {
 
   });
 
+  // ---------------------------------------------------------------- words the model never read
+  // (before best of N: the robot tab keeps the best-of answer for the captioning step)
+  await step('the status says how the model read words it never saw', async () => {
+    await page.fill('[data-testid="robot-text"]', 'walk rearward whilst humming');
+    await page.click('[data-testid="robot-run"]');
+    const state = await waitDone(page, 'robot');
+    await page.fill('[data-testid="robot-text"]', ROBOT_TEXT);
+    if (!check('the request finishes', state === 'done', `state ${state}: ${await errorText(page, 'robot')}`)) return;
+    const shown = await page.textContent('[data-testid="robot-result"] .status');
+    check(
+      'the synonym read and the words left out are named',
+      shown.includes('"rearward" as "back"') && shown.includes('left out "whilst", "humming"'),
+      `status "${shown}"`,
+    );
+  });
+
   // ---------------------------------------------------------------- best of N
   await step('text to robot motion, best of 3 (not streamed)', async () => {
     await page.fill('[data-testid="opt-n"]', '1');
@@ -581,21 +597,6 @@ async function playgroundChecks(page, baseUrl, shots, authHeaders) {
     const panel = page.locator('[data-testid="robot-samples"] [data-testid="robot-sample"]').nth(0);
     const points = Number(await panel.getAttribute('data-path-points'));
     check('the kept candidate is the API\'s', points === expected.json.samples[0].path.length, `${points} drawn, API path has ${expected.json.samples[0].path.length}`, `${points}`);
-  });
-
-  // ---------------------------------------------------------------- words the model never read
-  await step('the status says how the model read words it never saw', async () => {
-    await page.fill('[data-testid="robot-text"]', 'walk rearward whilst humming');
-    await page.click('[data-testid="robot-run"]');
-    const state = await waitDone(page, 'robot');
-    await page.fill('[data-testid="robot-text"]', ROBOT_TEXT);
-    if (!check('the request finishes', state === 'done', `state ${state}: ${await errorText(page, 'robot')}`)) return;
-    const shown = await page.textContent('[data-testid="robot-result"] .status');
-    check(
-      'the synonym read and the words left out are named',
-      shown.includes('"rearward" as "back"') && shown.includes('left out "whilst", "humming"'),
-      `status "${shown}"`,
-    );
   });
 
   // ---------------------------------------------------------------- human
