@@ -566,25 +566,34 @@ fn write_synonyms(bundle_dir: &Path, data: &Path) -> anyhow::Result<(usize, usiz
     let texts = corpus_texts(data, &config.prefixes)?;
     let synonyms = motionglot_lab::data::thesaurus::synonyms_for(&texts);
     let known = KnownWords::from_texts(texts.iter().map(String::as_str));
-    let path = bundle_dir.join(bundle::SYNONYMS_FILE);
-    std::fs::write(&path, synonyms.to_tsv())
-        .with_context(|| format!("writing {}", path.display()))?;
-    let loaded =
-        Synonyms::read(&path).with_context(|| format!("reading back {}", path.display()))?;
-    anyhow::ensure!(
-        loaded == synonyms,
-        "{} does not read back as written",
-        path.display()
-    );
-    let path = bundle_dir.join(bundle::KNOWN_WORDS_FILE);
-    std::fs::write(&path, known.to_text())
-        .with_context(|| format!("writing {}", path.display()))?;
-    let loaded =
-        KnownWords::read(&path).with_context(|| format!("reading back {}", path.display()))?;
-    anyhow::ensure!(
-        loaded == known,
-        "{} does not read back as written",
-        path.display()
-    );
+    write_read_back(
+        &bundle_dir.join(bundle::SYNONYMS_FILE),
+        &synonyms,
+        &synonyms.to_tsv(),
+        Synonyms::read,
+    )?;
+    write_read_back(
+        &bundle_dir.join(bundle::KNOWN_WORDS_FILE),
+        &known,
+        &known.to_text(),
+        KnownWords::read,
+    )?;
     Ok((synonyms.len(), known.len()))
+}
+
+/// Writes `text` (the form of `value`) to `path` and checks that `read` gives `value` back.
+fn write_read_back<T: PartialEq, E: std::error::Error + Send + Sync + 'static>(
+    path: &Path,
+    value: &T,
+    text: &str,
+    read: impl Fn(&Path) -> Result<T, E>,
+) -> anyhow::Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    let loaded = read(path).with_context(|| format!("reading back {}", path.display()))?;
+    anyhow::ensure!(
+        &loaded == value,
+        "{} does not read back as written",
+        path.display()
+    );
+    Ok(())
 }
