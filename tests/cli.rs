@@ -435,6 +435,10 @@ fn broken_bundles_name_the_file_and_the_problem() {
         .unwrap()
     });
     assert!(e.contains("synonyms.tsv") && e.contains("line 2"), "{e}");
+
+    let e =
+        bundle_error(|d| std::fs::write(d.join("known_words.txt"), "walk\nturn left\n").unwrap());
+    assert!(e.contains("known_words.txt") && e.contains("line 2"), "{e}");
 }
 
 #[test]

@@ -125,6 +125,7 @@ fn summary(bundle: &ModelBundle) -> serde_json::Value {
         "human_vqvae": c.human_vqvae,
         "robot_vqvae": c.robot_vqvae,
         "synonyms": bundle.synonyms.len(),
+        "known_words": bundle.synonyms.known_words().map_or(0, |k| k.len()),
         "bytes": bundle.size_on_disk(),
     })
 }
