@@ -220,12 +220,18 @@ impl Synonyms {
     /// words the model never read is read as written).
     pub fn rewrite(&self, text: &str) -> Rewritten {
         let spans: Vec<(usize, usize)> = words(text).collect();
-        let leave_out = self.known.as_ref().filter(|known| {
-            spans.iter().any(|&(s, e)| {
-                let word = &text[s..e];
-                known.knows(word) || self.replacements.contains_key(&normalise(word))
-            })
+        // Per word: whether it may be left out (known words given, and it is not one of them).
+        let unknown: Vec<bool> = match &self.known {
+            Some(known) => spans
+                .iter()
+                .map(|&(s, e)| !known.knows(&text[s..e]))
+                .collect(),
+            None => vec![false; spans.len()],
+        };
+        let any_read = spans.iter().zip(&unknown).any(|(&(s, e), &unknown)| {
+            !unknown || self.replacements.contains_key(&normalise(&text[s..e]))
         });
+        let leave_out = |i: usize| any_read && unknown[i];
         let mut out = String::with_capacity(text.len());
         let mut replacements = Vec::new();
         let mut copied = 0;
@@ -242,7 +248,7 @@ impl Synonyms {
             let Some((n, start, end, read_as)) = found else {
                 let (start, end) = spans[i];
                 let word = &text[start..end];
-                if leave_out.is_some_and(|known| !known.knows(word)) {
+                if leave_out(i) {
                     out.push_str(&text[copied..start]);
                     // One space goes with the word: before it, or else after it.
                     copied = if out.ends_with(' ') {
