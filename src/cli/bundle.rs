@@ -125,7 +125,7 @@ fn summary(bundle: &ModelBundle) -> serde_json::Value {
         "human_vqvae": c.human_vqvae,
         "robot_vqvae": c.robot_vqvae,
         "synonyms": bundle.synonyms.len(),
-        "known_words": bundle.synonyms.known_words().map_or(0, |k| k.len()),
+        "known_words": bundle.synonyms.known_word_count(),
         "bytes": bundle.size_on_disk(),
     })
 }

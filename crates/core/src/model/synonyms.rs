@@ -188,8 +188,9 @@ impl Synonyms {
         }
     }
 
-    pub fn known_words(&self) -> Option<&KnownWords> {
-        self.known.as_ref()
+    /// Words of the known-word list (0: none, every word is read).
+    pub fn known_word_count(&self) -> usize {
+        self.known.as_ref().map_or(0, KnownWords::len)
     }
 
     /// The table as `synonyms.tsv`, sorted.

@@ -256,7 +256,7 @@ pub fn evaluate(
         diversity_pairs: options.diversity_pairs,
         batch: options.batch,
         synonyms: bundle.synonyms.len(),
-        known_words: bundle.synonyms.known_words().map_or(0, |k| k.len()),
+        known_words: bundle.synonyms.known_word_count(),
         split_clauses: bundle.config.motion.split_clauses,
         sampling: format!(
             "motions: {}{}; captions: greedy",

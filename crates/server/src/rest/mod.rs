@@ -306,7 +306,7 @@ pub async fn models(State(state): State<Arc<AppState>>) -> Json<ModelsResponse> 
         },
         gpt: GptInfo { n_layer: c.gpt.n_layer, n_head: c.gpt.n_head, n_embd: c.gpt.n_embd, n_positions: c.gpt.n_positions },
         synonyms: bundle.synonyms.len(),
-        known_words: bundle.synonyms.known_words().map_or(0, |k| k.len()),
+        known_words: bundle.synonyms.known_word_count(),
         split_clauses: c.motion.split_clauses,
     })
 }
