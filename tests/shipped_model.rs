@@ -439,6 +439,37 @@ fn a_wave_raises_the_named_hand_above_the_shoulder() {
 }
 
 #[test]
+fn a_light_verb_with_the_noun_of_an_act_is_read_as_its_verb() {
+    // "takes a leap" is a test-only phrasing of a jump; the synonyms read it as "leaps", a
+    // training word. Read as written, the pelvis barely leaves its standing height.
+    let rise = |out: &Value| -> Vec<f64> {
+        out["samples"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| {
+                let joints = s["joints"].as_array().unwrap();
+                let pelvis_height = |frame: &Value| frame[0][1].as_f64().unwrap();
+                let highest = joints.iter().map(pelvis_height).fold(f64::MIN, f64::max);
+                highest - pelvis_height(&joints[0])
+            })
+            .collect()
+    };
+    let text = "a person takes a leap forward";
+    let args = ["--task", "human", "--text", text, "--seed", "26", "-n", "8"];
+    let out = generate(&args);
+    assert_eq!(
+        out["replaced_words"],
+        serde_json::json!([{"word": "takes a leap", "read_as": "leaps"}])
+    );
+    let jumps = rise(&out).iter().filter(|&&r| r > 0.12).count();
+    assert!(jumps >= 6, "the pelvis rose 0.12 m in {jumps} of 8 samples");
+    let as_written = generate(&[&args[..], &["--no-synonyms"]].concat());
+    let jumps = rise(&as_written).iter().filter(|&&r| r > 0.12).count();
+    assert!(jumps <= 2, "as written, {jumps} of 8 samples jumped");
+}
+
+#[test]
 fn words_the_model_never_read_and_has_no_synonym_for_are_left_out() {
     // "helps" is in no training text and has no synonym among them: read, its pieces end like
     // "hops" and "leaps"; the bundle's known_words.txt leaves it out, as it does "whilst" and

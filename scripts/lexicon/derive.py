@@ -179,6 +179,30 @@ class WordNet:
             pointers.append((symbol, target, "a" if target_pos == "s" else target_pos))
         return words, pointers, gloss
 
+    def lexicographer_file(self, pos, offset):
+        data = self.data[pos]
+        start = int(offset)
+        return int(data[start:start + 16].split()[1])
+
+    def derivations(self, pos, offset):
+        """The synset's derivational pointers ("+"), word to word: (source word, target synset,
+        target part of speech, target word), the words spelled as in the synsets."""
+        data = self.data[pos]
+        start = int(offset)
+        fields = data[start:data.index(b"\n", start)].decode().split(" | ", 1)[0].split()
+        word_count = int(fields[3], 16)
+        words = self.synset(pos, offset)[0]
+        at = 4 + 2 * word_count
+        found = []
+        for i in range(int(fields[at])):
+            symbol, target, target_pos, ends = fields[at + 1 + 4 * i: at + 5 + 4 * i]
+            if symbol != "+":
+                continue
+            source, target_word = int(ends[:2], 16), int(ends[2:], 16)
+            target_words = self.synset(target_pos, target)[0]
+            found.append((words[source - 1], target, target_pos, target_words[target_word - 1]))
+        return found
+
     def seed(self, name):
         lemma, pos, sense = name.rsplit(".", 2)
         offsets = self.index[pos].get(lemma, [])
@@ -394,6 +418,11 @@ def thesaurus(wordnet, vader, words, moods, grammar):
 
     for phrase_to, directions in directions_as_places(wordnet, words).items():
         table.setdefault(phrase_to, []).extend(directions)
+    for light_phrase, verbs in acts_with_light_verbs(wordnet, forms).items():
+        # Only verbs a grammar word can stand for: the rows are for the bundle's synonyms.
+        reachable = [v for v in verbs if v in allowed or table.get(v)]
+        if reachable:
+            table.setdefault(light_phrase, []).extend(reachable)
 
     lines = ["word\tcandidates"]
     for word in sorted(table):
@@ -425,6 +454,60 @@ def directions_as_places(wordnet, words):
                 if direction in directions and offset in frequent(direction):
                     places.setdefault(f"to the {noun}", []).append(direction)
     return places
+
+
+# Verbs that lend their grammar to the noun of an act after them, the meaning being the noun's
+# ("takes a leap" is "leaps"), by form, as in the verb inflections below (None: the bare verb).
+# WordNet's lexicographer files (lexnames): noun.act; verb.body, verb.contact, verb.motion.
+NOUN_ACT = 4
+BODILY_VERBS = {29, 35, 38}
+LIGHT_VERBS = {
+    None: ("do", "give", "have", "make", "take"),
+    "s": ("does", "gives", "has", "makes", "takes"),
+    "ing": ("doing", "giving", "having", "making", "taking"),
+    "ed": ("did", "done", "gave", "given", "had", "made", "took", "taken"),
+}
+
+
+def acts_with_light_verbs(wordnet, forms):
+    """"takes a leap" -> "leaps": a light verb and a noun of an act (WordNet's noun.act) that
+    is spelled as the verb of bodily motion it derives from (verb.motion, verb.body or
+    verb.contact; WordNet's derivational pointer, word to word, in a sense frequent for both)
+    is a row for that verb in the light verb's form. Only the whole phrase is a row: the noun
+    alone is a thing as often as an act ("a wave" of the sea)."""
+
+    def frequent(pos, word):
+        return set(wordnet.index[pos].get(word.replace(" ", "_"), [])[:THESAURUS_SENSES])
+
+    acts = set()
+    for lemma, offsets in wordnet.index["n"].items():
+        noun = phrase(lemma)
+        if " " in noun or noun in FUNCTION_WORDS:
+            continue
+        for offset in offsets[:THESAURUS_SENSES]:
+            if wordnet.lexicographer_file("n", offset) != NOUN_ACT:
+                continue
+            for source, verb_offset, pos, verb in wordnet.derivations("n", offset):
+                if pos == "v" and phrase(source).lower() == noun \
+                        and phrase(verb).lower() == noun and verb_offset in frequent("v", noun) \
+                        and wordnet.lexicographer_file("v", verb_offset) in BODILY_VERBS:
+                    acts.add(noun)
+    rows = {}
+    for form, lights in LIGHT_VERBS.items():
+        for noun in sorted(acts):
+            said = [noun] if form is None else forms.spellings(noun, "v", form)
+            for light in lights:
+                for article in articles(noun):
+                    rows.setdefault(f"{light} {article} {noun}", []).extend(said)
+    return rows
+
+
+def articles(noun):
+    """The indefinite articles written before a noun: by its first letter, both before a "u"
+    ("a u-turn", "an upswing")."""
+    if noun[0] == "u":
+        return ("a", "an")
+    return ("an",) if noun[0] in "aeio" else ("a",)
 
 
 class Inflections:

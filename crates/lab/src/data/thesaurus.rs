@@ -26,9 +26,11 @@ fn thesaurus() -> Vec<(&'static str, Vec<&'static str>)> {
         .collect()
 }
 
-/// The synonyms for a model trained on `texts`. A candidate the texts do not use either is
-/// followed one step further (its own candidates), so that an adverb whose only WordNet link
-/// is its adjective ("cheerfully" -> "cheerful") still finds a word of the texts.
+/// The synonyms for a model trained on `texts`. A candidate of a word that the texts do not use
+/// either is followed one step further (its own candidates), so that an adverb whose only
+/// WordNet link is its adjective ("cheerfully" -> "cheerful") still finds a word of the texts.
+/// A phrase is read through its own candidates only: they are inflected verbs ("took a leap"
+/// -> "leaped", "leapt"), whose rows mix parts of speech ("fell" is also "cruel").
 pub fn synonyms_for(texts: &[String]) -> Synonyms {
     let entries = thesaurus();
     let longest = entries
@@ -42,6 +44,7 @@ pub fn synonyms_for(texts: &[String]) -> Synonyms {
         let direct = by_word.get(word)?;
         let second = direct
             .iter()
+            .filter(|_| !word.contains(' '))
             .filter_map(|c| by_word.get(c))
             .flat_map(|c| c.iter());
         direct
@@ -158,6 +161,30 @@ mod tests {
         assert_eq!(synonyms.get("nurture"), None);
         let read = synonyms.rewrite("go to the rear 2 m");
         assert_eq!(read.text, "go back 2 m");
+    }
+
+    #[test]
+    fn a_light_verb_with_the_noun_of_an_act_is_read_as_its_verb() {
+        let synonyms = synonyms_for(&texts(&[
+            "a person leaps forward, then waves with the left hand",
+            "someone takes a bow",
+        ]));
+        assert_eq!(synonyms.get("takes a leap"), Some("leaps"));
+        assert_eq!(synonyms.get("gives a wave"), Some("waves"));
+        // A phrase of the texts stays as written.
+        assert_eq!(synonyms.get("takes a bow"), None);
+        let read = synonyms.rewrite("a man takes a leap on the spot");
+        assert_eq!(read.text, "a man leaps on the spot");
+    }
+
+    #[test]
+    fn a_phrase_is_read_through_its_own_candidates_only() {
+        // "close down" has the candidate "close", whose own (as an adjective) is "cautiously":
+        // one step further would read "close down the engine" as "cautiously the engine".
+        let synonyms = synonyms_for(&texts(&["walk forward cautiously"]));
+        assert_eq!(synonyms.get("close down"), None);
+        // A word still follows an unused candidate one step.
+        assert_eq!(synonyms.get("close"), Some("cautiously"));
     }
 
     #[test]
