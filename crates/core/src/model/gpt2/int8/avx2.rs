@@ -12,7 +12,10 @@
 use std::arch::x86_64::*;
 
 #[cfg(target_arch = "x86_64")]
-use super::{for_each_row_tile, PanelJob, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES};
+use super::{
+    for_each_row_tile, PanelJob, Q8Rows, BLOCK, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES,
+    ROUNDING_SHIFT, WEIGHT_OFFSET,
+};
 
 /// Columns per pass: two registers of 8 columns x 4 depth bytes, so that each broadcast
 /// activation serves 16 columns.
@@ -111,6 +114,61 @@ fn columns<const ROWS: usize>(
                     _mm256_storeu_ps(sums.as_mut_ptr().add(at), sum);
                 }
             }
+        }
+    }
+}
+
+/// Quantizes the activation rows `xs` into `out`, a block of 32 values per four registers, with
+/// the operations of `quantize_block` in its order (see the AVX-512 version): the same bytes.
+///
+/// # Safety
+/// The CPU must have the features checked by [`available`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+pub(super) unsafe fn quantize(xs: &[f32], out: &mut Q8Rows) {
+    let (values, scales, offsets) = out.parts_mut();
+    assert_eq!(xs.len(), values.len());
+    assert_eq!(xs.len(), scales.len() * BLOCK);
+    let shift = _mm256_set1_ps(ROUNDING_SHIFT);
+    let shift_bits = _mm256_set1_epi32(ROUNDING_SHIFT.to_bits() as i32);
+    let (low, high) = (_mm256_set1_epi32(-127), _mm256_set1_epi32(127));
+    let magnitude = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
+    for (i, (block, q)) in xs
+        .chunks_exact(BLOCK)
+        .zip(values.chunks_exact_mut(BLOCK))
+        .enumerate()
+    {
+        // SAFETY: `block` holds 32 f32 (four loads of 8); the values are stored as plain bytes.
+        unsafe {
+            let mut quarters = [_mm256_setzero_ps(); 4];
+            // `max(abs, running)` keeps the running value where a lane is NaN, as f32::max does.
+            let mut running = _mm256_setzero_ps();
+            for (k, quarter) in quarters.iter_mut().enumerate() {
+                *quarter = _mm256_loadu_ps(block.as_ptr().add(8 * k));
+                running = _mm256_max_ps(_mm256_and_ps(*quarter, magnitude), running);
+            }
+            let mut lanes = [0f32; 8];
+            _mm256_storeu_ps(lanes.as_mut_ptr(), running);
+            let mut max = 0f32;
+            for lane in lanes {
+                max = max.max(lane);
+            }
+            let scale = max / 127.0;
+            let inverse = _mm256_set1_ps(if scale > 0.0 { 1.0 / scale } else { 0.0 });
+            let mut sum = 0i32;
+            for (k, x) in quarters.into_iter().enumerate() {
+                let shifted = _mm256_add_ps(_mm256_mul_ps(x, inverse), shift);
+                let rounded = _mm256_sub_epi32(_mm256_castps_si256(shifted), shift_bits);
+                let clamped = _mm256_min_epi32(_mm256_max_epi32(rounded, low), high);
+                let mut ints = [0i32; 8];
+                _mm256_storeu_si256(ints.as_mut_ptr().cast(), clamped);
+                for (byte, &v) in q[8 * k..8 * k + 8].iter_mut().zip(&ints) {
+                    *byte = v as i8;
+                    sum += v;
+                }
+            }
+            scales[i] = scale;
+            offsets[i] = -WEIGHT_OFFSET * sum;
         }
     }
 }

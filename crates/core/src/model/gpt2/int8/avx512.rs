@@ -48,17 +48,12 @@ fn tile<const ROWS: usize, const CHAINS: usize>(
     for block in 0..job.weights.blocks {
         let block_weights = &weights[block * PANEL_BLOCK_BYTES..][..PANEL_BLOCK_BYTES];
         // Chain 0 starts from the offset correction, the others from zero; integer sums, so
-        // the split changes no result.
-        let mut chains: [[[__m512i; 2]; ROWS]; CHAINS] = std::array::from_fn(|chain| {
-            std::array::from_fn(|r| {
-                let start = if chain == 0 {
-                    _mm512_set1_epi32(acts.offset(row + r, block))
-                } else {
-                    _mm512_setzero_si512()
-                };
-                [start, start]
-            })
-        });
+        // the split changes no result. (Loops, not `array::from_fn` closures: a closure is a
+        // function of its own, which the compiler did not always inline into this one.)
+        let mut chains = [[[_mm512_setzero_si512(); 2]; ROWS]; CHAINS];
+        for (r, sums) in chains[0].iter_mut().enumerate() {
+            *sums = [_mm512_set1_epi32(acts.offset(row + r, block)); 2];
+        }
         for group in 0..GROUPS_PER_BLOCK {
             let bytes = &block_weights[group * PANEL * GROUP..][..PANEL * GROUP];
             // SAFETY: `bytes` holds 128 bytes, two unaligned 64-byte loads.
@@ -74,19 +69,21 @@ fn tile<const ROWS: usize, const CHAINS: usize>(
                 dot[1] = _mm512_dpbusd_epi32(dot[1], high, a);
             }
         }
-        let dots: [[__m512i; 2]; ROWS] = std::array::from_fn(|r| {
-            std::array::from_fn(|half| {
-                chains[1..].iter().fold(chains[0][r][half], |sum, chain| {
-                    _mm512_add_epi32(sum, chain[r][half])
-                })
-            })
-        });
+        // Summed into chain 0 in place: a copy of the array went through memcpy.
+        let (dots, others) = chains.split_at_mut(1);
+        let dots = &mut dots[0];
+        for chain in others.iter() {
+            for (dot, part) in dots.iter_mut().zip(chain) {
+                dot[0] = _mm512_add_epi32(dot[0], part[0]);
+                dot[1] = _mm512_add_epi32(dot[1], part[1]);
+            }
+        }
         add_scaled_block(
             &scales[block * PANEL..][..PANEL],
             acts,
             row,
             block,
-            &dots,
+            dots,
             &mut sums,
         );
     }

@@ -12,7 +12,10 @@ use std::arch::x86_64::*;
 #[cfg(target_arch = "x86_64")]
 use super::avx512::{add_scaled_block, rows_of};
 #[cfg(target_arch = "x86_64")]
-use super::{for_each_row_tile, PanelJob, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES};
+use super::{
+    for_each_row_tile, PanelJob, Q8Rows, BLOCK, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES,
+    ROUNDING_SHIFT, WEIGHT_OFFSET,
+};
 
 #[cfg(target_arch = "x86_64")]
 pub(super) fn available() -> bool {
@@ -82,4 +85,55 @@ fn tile<const ROWS: usize>(job: &PanelJob<'_>, panel: usize, row: usize) -> [[f3
         );
     }
     rows_of(&sums)
+}
+
+/// Quantizes the activation rows `xs` into `out`, a block of 32 values per two registers: the
+/// same operations, in the same order, as `quantize_block` (the largest magnitude, its
+/// 127th, the reciprocal, the rounding by adding 1.5 * 2^23), so the same bytes.
+///
+/// # Safety
+/// The CPU must have the features checked by [`available`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw")]
+pub(super) unsafe fn quantize(xs: &[f32], out: &mut Q8Rows) {
+    let (values, scales, offsets) = out.parts_mut();
+    assert_eq!(xs.len(), values.len());
+    assert_eq!(xs.len(), scales.len() * BLOCK);
+    let shift = _mm512_set1_ps(ROUNDING_SHIFT);
+    let shift_bits = _mm512_set1_epi32(ROUNDING_SHIFT.to_bits() as i32);
+    let (low, high) = (_mm512_set1_epi32(-127), _mm512_set1_epi32(127));
+    for (i, (block, q)) in xs
+        .chunks_exact(BLOCK)
+        .zip(values.chunks_exact_mut(BLOCK))
+        .enumerate()
+    {
+        // SAFETY: `block` holds 32 f32 and `q` 32 bytes: two loads and two stores of 16 each.
+        unsafe {
+            let halves = [
+                _mm512_loadu_ps(block.as_ptr()),
+                _mm512_loadu_ps(block.as_ptr().add(16)),
+            ];
+            // `max(abs, running)` keeps the running value where a lane is NaN, as f32::max does.
+            let zero = _mm512_setzero_ps();
+            let max = _mm512_reduce_max_ps(_mm512_max_ps(
+                _mm512_max_ps(_mm512_abs_ps(halves[0]), zero),
+                _mm512_max_ps(_mm512_abs_ps(halves[1]), zero),
+            ));
+            let scale = max / 127.0;
+            let inverse = _mm512_set1_ps(if scale > 0.0 { 1.0 / scale } else { 0.0 });
+            let mut sum = _mm512_setzero_si512();
+            for (half, x) in halves.into_iter().enumerate() {
+                let shifted = _mm512_add_ps(_mm512_mul_ps(x, inverse), shift);
+                let rounded = _mm512_sub_epi32(_mm512_castps_si512(shifted), shift_bits);
+                let clamped = _mm512_min_epi32(_mm512_max_epi32(rounded, low), high);
+                sum = _mm512_add_epi32(sum, clamped);
+                _mm_storeu_si128(
+                    q.as_mut_ptr().add(16 * half).cast(),
+                    _mm512_cvtepi32_epi8(clamped),
+                );
+            }
+            scales[i] = scale;
+            offsets[i] = -WEIGHT_OFFSET * _mm512_reduce_add_epi32(sum);
+        }
+    }
 }

@@ -164,9 +164,13 @@ fn quantize_block(xs: &[f32]) -> (f32, [i8; BLOCK]) {
 /// (`f32::round` is a library call on baseline x86_64).
 #[inline(always)]
 fn round_to_i32(x: f32) -> i32 {
-    const SHIFT: f32 = 12_582_912.0; // 1.5 * 2^23: adding it leaves the integer in the mantissa
-    (x + SHIFT).to_bits() as i32 - SHIFT.to_bits() as i32
+    (x + ROUNDING_SHIFT).to_bits() as i32 - ROUNDING_SHIFT.to_bits() as i32
 }
+
+/// 1.5 * 2^23: adding it to a float below 2^22 in magnitude leaves the integer nearest to it
+/// (ties to even) in the mantissa. The vector quantizers use the same sequence of operations,
+/// so that they give the same bytes as [`quantize_block`] for every input.
+const ROUNDING_SHIFT: f32 = 12_582_912.0;
 
 impl Q8Matrix {
     /// Quantizes `rows` (`outputs` rows of `depth` values, row-major); None when `depth` is not a
@@ -375,30 +379,51 @@ impl PanelJob<'_> {
 }
 
 impl Q8Rows {
-    /// Quantizes `xs` `[rows, blocks * 32]` block by block.
+    /// Quantizes `xs` `[rows, blocks * 32]` block by block, with the vector units where the CPU
+    /// has them (the same bytes as the portable code: tested).
     fn quantize(xs: &[f32], rows: usize, blocks: usize) -> Self {
+        Self::quantize_on(xs, rows, blocks, Isa::detect())
+    }
+
+    fn quantize_on(xs: &[f32], rows: usize, blocks: usize, isa: Isa) -> Self {
         let depth = blocks * BLOCK;
         assert_eq!(xs.len(), rows * depth);
-        let mut values = vec![0i8; rows * depth];
-        let mut scales = vec![0f32; rows * blocks];
-        let mut offsets = vec![0i32; rows * blocks];
+        let mut quantized = Self {
+            rows,
+            blocks,
+            values: vec![0i8; rows * depth],
+            scales: vec![0f32; rows * blocks],
+            offsets: vec![0i32; rows * blocks],
+        };
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Isa::detect` / `all_available` only hand out ISAs the CPU has, and both
+            // AVX-512 ones include F and BW.
+            Isa::Avx512Vnni | Isa::Avx512Bw => unsafe { avx512bw::quantize(xs, &mut quantized) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above.
+            Isa::Avx2 => unsafe { avx2::quantize(xs, &mut quantized) },
+            _ => quantized.quantize_portably(xs),
+        }
+        quantized
+    }
+
+    fn quantize_portably(&mut self, xs: &[f32]) {
         for (i, (block, out)) in xs
             .chunks_exact(BLOCK)
-            .zip(values.chunks_exact_mut(BLOCK))
+            .zip(self.values.chunks_exact_mut(BLOCK))
             .enumerate()
         {
             let (scale, q) = quantize_block(block);
             out.copy_from_slice(&q);
-            scales[i] = scale;
-            offsets[i] = -WEIGHT_OFFSET * q.iter().map(|&v| v as i32).sum::<i32>();
+            self.scales[i] = scale;
+            self.offsets[i] = -WEIGHT_OFFSET * q.iter().map(|&v| v as i32).sum::<i32>();
         }
-        Self {
-            rows,
-            blocks,
-            values,
-            scales,
-            offsets,
-        }
+    }
+
+    /// The pieces a vector quantizer fills: the blocks' values, scales and offsets.
+    fn parts_mut(&mut self) -> (&mut [i8], &mut [f32], &mut [i32]) {
+        (&mut self.values, &mut self.scales, &mut self.offsets)
     }
 
     /// The 32 quantized values of block `block` of row `row`.
@@ -510,6 +535,36 @@ mod tests {
                 let out = product(&matrix, &activations, None, Activation::Identity, isa);
                 assert_eq!(out, expected, "{isa:?} rows {rows} outputs {outputs}");
             }
+        }
+    }
+
+    #[test]
+    fn every_isa_quantizes_activations_to_the_same_bytes() {
+        let blocks = 6;
+        let mut xs = random_floats(5 * blocks * BLOCK, 3);
+        // A block of zeros, one of denormals, one with a single large value, exact halves.
+        xs[..BLOCK].fill(0.0);
+        xs[BLOCK..2 * BLOCK].iter_mut().for_each(|x| *x *= 1e-39);
+        xs[2 * BLOCK + 7] = 3.0e5;
+        xs[3 * BLOCK..4 * BLOCK]
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, x)| *x = (i as f32 - 16.0) * 0.5);
+        xs[4 * BLOCK + 3] = -0.0;
+        let reference = Q8Rows::quantize_on(&xs, 5, blocks, Isa::Scalar);
+        for isa in Isa::all_available() {
+            let got = Q8Rows::quantize_on(&xs, 5, blocks, isa);
+            assert_eq!(got.values, reference.values, "{isa:?}");
+            assert_eq!(
+                got.scales.iter().map(|s| s.to_bits()).collect::<Vec<_>>(),
+                reference
+                    .scales
+                    .iter()
+                    .map(|s| s.to_bits())
+                    .collect::<Vec<_>>(),
+                "{isa:?}"
+            );
+            assert_eq!(got.offsets, reference.offsets, "{isa:?}");
         }
     }
 
