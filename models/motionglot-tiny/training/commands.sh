@@ -310,3 +310,20 @@ motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-tes
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --goal-cells 0 --mmod-samples 0 --out-json eval-test-seed-1-quick.json --out-md eval-test-seed-1-quick.md
 motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --dtype q8_0 --goal-cells 0 --mmod-samples 0 --out-json eval-test-q8_0-seed-1-quick.json --out-md eval-test-q8_0-seed-1-quick.md
+
+# 2026-12-22: a light verb with the noun of an act reads as its verb ("takes a leap" -> "leaps";
+# scripts/lexicon/derive.py, acts_with_light_verbs) and a phrase of the thesaurus reads through
+# its own candidates only; the thesaurus derived again, synonyms.tsv rewritten (3,021 entries),
+# the test split evaluated again (eval-test-v2.11-and-after.* is the run before), and the val
+# split.
+python3 scripts/lexicon/derive.py /usr/share/wordnet \
+  /tmp/vader/lib/python3*/site-packages/vaderSentiment/vader_lexicon.txt \
+  crates/lab/data/lexicon/grammar-words.txt crates/lab/data/lexicon
+cargo build --release
+motionglot train synonyms --bundle models/motionglot-tiny --data data-full
+mv eval-test.json eval-test-v2.11-and-after.json && mv eval-test.md eval-test-v2.11-and-after.md
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --goal-cells 0 --mmod-samples 0 --out-json eval-test-seed-1-quick.json --out-md eval-test-seed-1-quick.md
+motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --dtype q8_0 --goal-cells 0 --mmod-samples 0 --out-json eval-test-q8_0-seed-1-quick.json --out-md eval-test-q8_0-seed-1-quick.md
