@@ -27,18 +27,19 @@ pub(super) fn with_f32_contents<R>(
 /// tensors at each call, so a model whose variables are updated in place stays current.
 pub(super) fn layer_norm(ln: &LayerNorm, xs: &[f32]) -> candle_core::Result<Vec<f32>> {
     let eps = ln.eps() as f32;
-    let bias = match ln.bias() {
-        Some(b) => Some(with_f32_contents(b, <[f32]>::to_vec)?),
-        None => None,
-    };
-    with_f32_contents(ln.weight(), |weight| {
-        let width = weight.len();
-        let mut out = vec![0f32; xs.len()];
-        for (x, y) in xs.chunks_exact(width).zip(out.chunks_exact_mut(width)) {
-            normalise_row(x, weight, bias.as_deref(), eps, y);
-        }
-        out
-    })
+    with_f32_contents(ln.weight(), |weight| match ln.bias() {
+        Some(bias) => with_f32_contents(bias, |bias| normalise_rows(xs, weight, Some(bias), eps)),
+        None => Ok(normalise_rows(xs, weight, None, eps)),
+    })?
+}
+
+fn normalise_rows(xs: &[f32], weight: &[f32], bias: Option<&[f32]>, eps: f32) -> Vec<f32> {
+    let width = weight.len();
+    let mut out = vec![0f32; xs.len()];
+    for (x, y) in xs.chunks_exact(width).zip(out.chunks_exact_mut(width)) {
+        normalise_row(x, weight, bias, eps, y);
+    }
+    out
 }
 
 /// One row of layer norm: `(x - mean) / sqrt(var + eps) * weight + bias`, as candle's fused
