@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Trains the shipped default model models/motionglot-tiny from scratch on this machine:
 # synthetic datasets -> robot and human VQ-VAEs (in parallel) -> GPT-2 (4 layers, grown to 8
-# for its last three legs) -> bundle -> the human VQ-VAE's decoder fine-tuned (six times).
+# for its last three legs) -> bundle -> the human VQ-VAE's decoder fine-tuned (ten times).
 #
 #   scripts/train-default-model.sh [WORK_DIR]      (default WORK_DIR: target/train-default)
 #
@@ -29,6 +29,7 @@ VQ_HUMAN_DECODER3_STEPS=${VQ_HUMAN_DECODER3_STEPS:-1500}
 VQ_HUMAN_DECODER4_STEPS=${VQ_HUMAN_DECODER4_STEPS:-1500}
 VQ_HUMAN_DECODER5_STEPS=${VQ_HUMAN_DECODER5_STEPS:-1500}
 VQ_HUMAN_DECODER6_STEPS=${VQ_HUMAN_DECODER6_STEPS:-1500}
+VQ_HUMAN_DECODER_LEG_STEPS=${VQ_HUMAN_DECODER_LEG_STEPS:-3000}
 RESUME=${RESUME:-1}
 
 resume_flag=()
@@ -155,5 +156,15 @@ decoder_fine_tune vq-human-decoder4 vq-human-decoder5 data-full 0.15 --root-path
 decoder_fine_tune vq-human-decoder5 vq-human-decoder6 data-full 0.15 --root-path-weight 0.01 \
   --leg-weight 2.0 --steps "$VQ_HUMAN_DECODER6_STEPS" --lr 1e-4 --warmup 50 --val-every 1500 \
   --checkpoint-every 500 --log-every 250 --seed 13
-cp "$WORK/ckpt/vq-human-decoder6/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
+# Then four legs of 3,000 steps more on the same terms, each from the last: each raised the
+# validation split's text-to-human accuracy (chosen there; see the model card).
+decoder_fine_tune vq-human-decoder6 vq-human-decoder7 data-full 0.15 --root-path-weight 0.01 \
+  --leg-weight 2.0 --steps "$VQ_HUMAN_DECODER_LEG_STEPS" --lr 1e-4 --warmup 50 --val-every 1500 \
+  --checkpoint-every 500 --log-every 250 --seed 14
+for leg in 8:16 9:17 10:18; do
+  decoder_fine_tune "vq-human-decoder$(( ${leg%%:*} - 1 ))" "vq-human-decoder${leg%%:*}" data-full \
+    0.15 --root-path-weight 0.01 --leg-weight 2.0 --steps "$VQ_HUMAN_DECODER_LEG_STEPS" --lr 1e-4 \
+    --warmup 50 --val-every 1500 --checkpoint-every 500 --log-every 250 --seed "${leg##*:}"
+done
+cp "$WORK/ckpt/vq-human-decoder10/vqvae.safetensors" "$OUT/vqvae_human.safetensors"
 echo "trained in $(( $(date +%s) - start )) s; bundle: $OUT" >&2
