@@ -327,3 +327,32 @@ motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
 motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --goal-cells 0 --mmod-samples 0 --out-json eval-test-seed-1-quick.json --out-md eval-test-seed-1-quick.md
 motionglot eval --bundle models/motionglot-tiny --split test --seed 1 --dtype q8_0 --goal-cells 0 --mmod-samples 0 --out-json eval-test-q8_0-seed-1-quick.json --out-md eval-test-q8_0-seed-1-quick.md
+
+# 2026-12-22: the human VQ-VAE decoder v2.12: four legs of 3,000 steps more on v2.11's terms,
+# each from the one before (ft5/base holds the bundle's v2.11 vqvae_human.safetensors as
+# vqvae.safetensors), each evaluated on the val split (quick) and kept because text-to-human
+# rose there; then the test split (eval-test-v2.11-light-verbs.* is the run before) and val.
+mkdir -p ft5/base && cp models/motionglot-tiny/vqvae_human.safetensors ft5/base/vqvae.safetensors
+from=ft5/base
+for leg in 7:14:same3000 8:16:more3000 9:17:third3000 10:18:fourth3000; do
+  IFS=: read -r n seed name <<< "$leg"
+  motionglot train vqvae --embodiment human --width 64 --nb-code 256 --data data-full \
+    --init-from "$from" --decoder-only --heading-weight 0.15 --root-path-weight 0.01 \
+    --arm-weight 2.0 --leg-weight 2.0 --out "ft5/$name" --steps 3000 --batch 32 --lr 1e-4 \
+    --warmup 50 --val-every 1500 --checkpoint-every 500 --log-every 250 --seed "$seed" \
+    > "ft5/$name.json" 2> "vq-human-decoder$n.log"
+  cp "ft5/$name/state.json" "vq-human-decoder$n-state.json"
+  mkdir -p "ft5/bundle-decoder$n"
+  cp models/motionglot-tiny/{config.json,tokenizer.json,gpt2.safetensors,synonyms.tsv,known_words.txt,vqvae_robot.safetensors} "ft5/bundle-decoder$n/"
+  cp "ft5/$name/vqvae.safetensors" "ft5/bundle-decoder$n/vqvae_human.safetensors"
+  motionglot eval --bundle "ft5/bundle-decoder$n" --split val --goal-cells 0 --mmod-samples 0 \
+    --out-json "eval-val-quick-decoder$n.json" --out-md "eval-val-quick-decoder$n.md"
+  from="ft5/$name"
+done
+motionglot eval --bundle models/motionglot-tiny --split val --goal-cells 0 --mmod-samples 0 --out-json eval-val-quick-decoder6.json --out-md eval-val-quick-decoder6.md   # before the copy below
+# Tried beside the first leg, not kept: --root-path-weight 0.05 (seed 15, "path05").
+cp ft5/fourth3000/vqvae.safetensors models/motionglot-tiny/vqvae_human.safetensors
+mv eval-test.json eval-test-v2.11-light-verbs.json && mv eval-test.md eval-test-v2.11-light-verbs.md
+motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
+motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
+motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
