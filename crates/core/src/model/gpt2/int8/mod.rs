@@ -542,14 +542,16 @@ mod tests {
     fn every_isa_quantizes_activations_to_the_same_bytes() {
         let blocks = 6;
         let mut xs = random_floats(5 * blocks * BLOCK, 3);
-        // A block of zeros, one of denormals, one with a single large value, exact halves.
+        // A block of zeros, one of denormals, one with a single large value, one of ties (its
+        // largest value 127 makes the scale 1, so the half-integers round to even).
         xs[..BLOCK].fill(0.0);
         xs[BLOCK..2 * BLOCK].iter_mut().for_each(|x| *x *= 1e-39);
         xs[2 * BLOCK + 7] = 3.0e5;
         xs[3 * BLOCK..4 * BLOCK]
             .iter_mut()
             .enumerate()
-            .for_each(|(i, x)| *x = (i as f32 - 16.0) * 0.5);
+            .for_each(|(i, x)| *x = i as f32 - 15.5);
+        xs[3 * BLOCK] = 127.0;
         xs[4 * BLOCK + 3] = -0.0;
         let reference = Q8Rows::quantize_on(&xs, 5, blocks, Isa::Scalar);
         for isa in Isa::all_available() {
