@@ -165,6 +165,12 @@ class WordNet:
         return senses
 
     def synset(self, pos, offset):
+        words, pointers, gloss = self._parse(pos, offset)
+        return words, [(symbol, target, part) for symbol, target, part, _ in pointers], gloss
+
+    def _parse(self, pos, offset):
+        """The synset's words, its pointers (symbol, target synset, target part of speech,
+        source/target word numbers as 4 hex digits) and its gloss."""
         data = self.data[pos]
         start = int(offset)
         line = data[start:data.index(b"\n", start)].decode()
@@ -175,8 +181,8 @@ class WordNet:
         at = 4 + 2 * word_count
         pointers = []
         for i in range(int(fields[at])):
-            symbol, target, target_pos = fields[at + 1 + 4 * i: at + 4 + 4 * i]
-            pointers.append((symbol, target, "a" if target_pos == "s" else target_pos))
+            symbol, target, target_pos, ends = fields[at + 1 + 4 * i: at + 5 + 4 * i]
+            pointers.append((symbol, target, "a" if target_pos == "s" else target_pos, ends))
         return words, pointers, gloss
 
     def lexicographer_file(self, pos, offset):
@@ -187,20 +193,13 @@ class WordNet:
     def derivations(self, pos, offset):
         """The synset's derivational pointers ("+"), word to word: (source word, target synset,
         target part of speech, target word), the words spelled as in the synsets."""
-        data = self.data[pos]
-        start = int(offset)
-        fields = data[start:data.index(b"\n", start)].decode().split(" | ", 1)[0].split()
-        word_count = int(fields[3], 16)
-        words = self.synset(pos, offset)[0]
-        at = 4 + 2 * word_count
+        words, pointers, _ = self._parse(pos, offset)
         found = []
-        for i in range(int(fields[at])):
-            symbol, target, target_pos, ends = fields[at + 1 + 4 * i: at + 5 + 4 * i]
-            if symbol != "+":
-                continue
-            source, target_word = int(ends[:2], 16), int(ends[2:], 16)
-            target_words = self.synset(target_pos, target)[0]
-            found.append((words[source - 1], target, target_pos, target_words[target_word - 1]))
+        for symbol, target, target_pos, ends in pointers:
+            if symbol == "+":
+                source, target_word = int(ends[:2], 16), int(ends[2:], 16)
+                target_words = self.synset(target_pos, target)[0]
+                found.append((words[source - 1], target, target_pos, target_words[target_word - 1]))
         return found
 
     def seed(self, name):
