@@ -356,3 +356,5 @@ mv eval-test.json eval-test-v2.11-light-verbs.json && mv eval-test.md eval-test-
 motionglot eval --bundle models/motionglot-tiny --split test --out-json eval-test.json --out-md eval-test.md
 motionglot eval --bundle models/motionglot-tiny --split test --dtype q8_0 --out-json eval-test-q8_0.json --out-md eval-test-q8_0.md
 motionglot eval --bundle models/motionglot-tiny --split val --out-json eval-val.json --out-md eval-val.md
+# Tried after the four legs, not kept: a fifth from ft5/fourth3000 (seed 19): val text-to-human,
+# round trip and Q&A unchanged (93.5 / 91.8 / 98.0 %).
