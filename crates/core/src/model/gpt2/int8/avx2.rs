@@ -13,8 +13,8 @@ use std::arch::x86_64::*;
 
 #[cfg(target_arch = "x86_64")]
 use super::{
-    for_each_row_tile, PanelJob, Q8Rows, BLOCK, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES,
-    ROUNDING_SHIFT, WEIGHT_OFFSET,
+    for_each_row_tile, scale_for, PanelJob, Q8Rows, BLOCK, GROUP, GROUPS_PER_BLOCK, PANEL,
+    PANEL_BLOCK_BYTES, ROUNDING_SHIFT, WEIGHT_OFFSET,
 };
 
 /// Columns per pass: two registers of 8 columns x 4 depth bytes, so that each broadcast
@@ -153,8 +153,8 @@ pub(super) unsafe fn quantize(xs: &[f32], out: &mut Q8Rows) {
             for lane in lanes {
                 max = max.max(lane);
             }
-            let scale = max / 127.0;
-            let inverse = _mm256_set1_ps(if scale > 0.0 { 1.0 / scale } else { 0.0 });
+            let (scale, inverse) = scale_for(max);
+            let inverse = _mm256_set1_ps(inverse);
             let mut sum = 0i32;
             for (k, x) in quarters.into_iter().enumerate() {
                 let shifted = _mm256_add_ps(_mm256_mul_ps(x, inverse), shift);

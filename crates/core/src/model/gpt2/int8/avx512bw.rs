@@ -13,8 +13,8 @@ use std::arch::x86_64::*;
 use super::avx512::{add_scaled_block, rows_of};
 #[cfg(target_arch = "x86_64")]
 use super::{
-    for_each_row_tile, PanelJob, Q8Rows, BLOCK, GROUP, GROUPS_PER_BLOCK, PANEL, PANEL_BLOCK_BYTES,
-    ROUNDING_SHIFT, WEIGHT_OFFSET,
+    for_each_row_tile, scale_for, PanelJob, Q8Rows, BLOCK, GROUP, GROUPS_PER_BLOCK, PANEL,
+    PANEL_BLOCK_BYTES, ROUNDING_SHIFT, WEIGHT_OFFSET,
 };
 
 #[cfg(target_arch = "x86_64")]
@@ -119,8 +119,8 @@ pub(super) unsafe fn quantize(xs: &[f32], out: &mut Q8Rows) {
                 _mm512_max_ps(_mm512_abs_ps(halves[0]), zero),
                 _mm512_max_ps(_mm512_abs_ps(halves[1]), zero),
             ));
-            let scale = max / 127.0;
-            let inverse = _mm512_set1_ps(if scale > 0.0 { 1.0 / scale } else { 0.0 });
+            let (scale, inverse) = scale_for(max);
+            let inverse = _mm512_set1_ps(inverse);
             let mut sum = _mm512_setzero_si512();
             for (half, x) in halves.into_iter().enumerate() {
                 let shifted = _mm512_add_ps(_mm512_mul_ps(x, inverse), shift);

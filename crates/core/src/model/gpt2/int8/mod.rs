@@ -151,13 +151,21 @@ impl Isa {
 /// and values rounded to nearest.
 fn quantize_block(xs: &[f32]) -> (f32, [i8; BLOCK]) {
     let max = xs.iter().fold(0f32, |m, x| m.max(x.abs()));
-    let scale = max / 127.0;
-    let inverse = if scale > 0.0 { 1.0 / scale } else { 0.0 };
+    let (scale, inverse) = scale_for(max);
     let mut values = [0i8; BLOCK];
     for (q, &x) in values.iter_mut().zip(xs) {
         *q = round_to_i32(x * inverse).clamp(-127, 127) as i8;
     }
     (scale, values)
+}
+
+/// A block's scale (its largest magnitude `max` / 127) and the reciprocal its values are
+/// multiplied by (0 for a block of zeros): one rule for the portable and the vector quantizers,
+/// whose bytes must agree.
+#[inline(always)]
+fn scale_for(max: f32) -> (f32, f32) {
+    let scale = max / 127.0;
+    (scale, if scale > 0.0 { 1.0 / scale } else { 0.0 })
 }
 
 /// Rounds to nearest (ties to even) for |x| < 2^22, with plain float adds that vectorise
